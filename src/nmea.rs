@@ -1,0 +1,1 @@
+//! nmea (in progress)
