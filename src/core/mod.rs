@@ -1,1 +1,22 @@
-//! core
+//! The pure compensation core: everything that decides a number between the
+//! raw sensor samples and the published attitude. No I/O, no clock, no
+//! async: time comes in as a parameter and strap pulses go out as requested
+//! actions that the shell performs.
+
+pub mod compass;
+pub mod error_model;
+pub mod filter;
+pub mod frame;
+pub mod heading;
+pub mod report;
+pub mod sample;
+pub mod setreset;
+pub mod tilt;
+
+pub use compass::{
+    Compass, CompassConfig, CoreStats, DeviationCurve, DisturbanceThresholds, ExpectedField,
+    IronCorrection, MotionConfig, OffsetSchedule,
+};
+pub use frame::{Mounting, MountingError};
+pub use report::{Attitude, DeclinationSource, Flags, StatusLetter};
+pub use sample::{Action, MagSample, MotionAid, StrapState, TiltSample};

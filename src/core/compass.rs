@@ -1,0 +1,690 @@
+//! The compass core as a sans-IO state machine: raw samples and a time
+//! stamp go in through `handle_*`, attitude reports and strap requests come
+//! out through `poll_*`. It owns every number between the sensors and the
+//! publishers, and never does I/O or reads a clock.
+//!
+//! Per magnetometer sample: set/reset offset removal -> mounting -> hard and
+//! soft iron -> tilt (with turn compensation) -> tilt compensation and
+//! heading -> deviation -> declination -> damping and rate of turn ->
+//! quality (disturbance, dynamics, 1-sigma uncertainty).
+
+use std::collections::VecDeque;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::error_model::{heading_sigma_deg, SigmaInputs};
+use super::filter::{alpha, HeadingDamper, LowPass, RateOfTurn};
+use super::frame::Mounting;
+use super::heading::{heading_deg, levelled_down, tilt_compensate, wrap180, wrap360};
+use super::report::{Attitude, DeclinationSource, Flags, StatusLetter};
+use super::sample::{Action, MagSample, MotionAid, StrapState, TiltSample};
+use super::setreset::{field_and_offset, field_from_single, OffsetTracker};
+use super::tilt::{accel_at_rest, from_accel, from_inclinometer, Tilt};
+
+/// Standard gravity, m/s^2.
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
+/// Hard- and soft-iron correction in the body frame: `m = W (h - b)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IronCorrection {
+    pub offset_ut: Vector3<f64>,
+    pub matrix: Matrix3<f64>,
+    /// RMS residual of the fit that produced it, microtesla (0 if unknown).
+    pub residual_ut: f64,
+}
+
+impl IronCorrection {
+    pub fn identity() -> Self {
+        IronCorrection {
+            offset_ut: Vector3::zeros(),
+            matrix: Matrix3::identity(),
+            residual_ut: 0.0,
+        }
+    }
+    #[inline]
+    pub fn apply(&self, h: &Vector3<f64>) -> Vector3<f64> {
+        self.matrix * (h - self.offset_ut)
+    }
+}
+
+/// Deviation curve `d = A + B sin h + C cos h + D sin 2h + E cos 2h`
+/// (degrees, east positive) as a function of compass heading.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DeviationCurve {
+    pub coeffs_deg: [f64; 5],
+}
+
+impl DeviationCurve {
+    pub fn at(&self, compass_heading_deg: f64) -> f64 {
+        let h = compass_heading_deg.to_radians();
+        let [a, b, c, d, e] = self.coeffs_deg;
+        a + b * h.sin() + c * h.cos() + d * (2.0 * h).sin() + e * (2.0 * h).cos()
+    }
+}
+
+/// When the set/reset offset is refreshed with a full SET/RESET cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OffsetSchedule {
+    /// Every sample is a full cycle.
+    EverySample,
+    /// A full cycle every N samples; the others read the persisting reset state.
+    EveryNSamples(u32),
+    /// A full cycle every T seconds.
+    EverySeconds(f64),
+}
+
+/// The field the compass expects where it is (model or calibration).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpectedField {
+    pub total_ut: f64,
+    pub dip_deg: f64,
+}
+
+/// Thresholds of the magnetic disturbance detector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisturbanceThresholds {
+    /// Field strength off the expected one, percent: warning and alarm.
+    pub field_warn_pct: f64,
+    pub field_alarm_pct: f64,
+    /// Dip off the expected one, degrees: warning and alarm.
+    pub dip_warn_deg: f64,
+    pub dip_alarm_deg: f64,
+    /// Averaging time of the measured field and dip before comparison, s.
+    pub tau_s: f64,
+}
+
+impl Default for DisturbanceThresholds {
+    fn default() -> Self {
+        DisturbanceThresholds {
+            field_warn_pct: 8.0,
+            field_alarm_pct: 25.0,
+            dip_warn_deg: 4.0,
+            dip_alarm_deg: 12.0,
+            tau_s: 1.0,
+        }
+    }
+}
+
+/// Motion handling: turn compensation and the dynamics detector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionConfig {
+    /// Correct apparent tilt for centripetal and longitudinal acceleration
+    /// when speed over ground is known.
+    pub turn_compensation: bool,
+    /// Time constant of the tilt sensor's own lag, s: the kinematic
+    /// correction is lagged alike so that both line up.
+    pub tilt_sensor_tau_s: f64,
+    /// A speed older than this is not used, s.
+    pub speed_max_age_s: f64,
+    /// Rate of turn above which the vehicle is `dynamic`, degrees per second.
+    pub dynamic_rot_dps: f64,
+    /// Tilt rate above which the vehicle is `dynamic`, degrees per second.
+    pub dynamic_tilt_rate_dps: f64,
+    /// Speed assumed for the uncertainty when none is known, m/s.
+    pub assumed_speed_mps: f64,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        MotionConfig {
+            turn_compensation: true,
+            tilt_sensor_tau_s: 0.0,
+            speed_max_age_s: 5.0,
+            dynamic_rot_dps: 1.0,
+            dynamic_tilt_rate_dps: 15.0,
+            assumed_speed_mps: 3.0,
+        }
+    }
+}
+
+/// Everything the core needs to turn raw samples into attitude.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompassConfig {
+    pub mag_mounting: Mounting,
+    /// Mounting of an accelerometer tilt source (inclinometer and Euler
+    /// samples are already body-aligned).
+    pub accel_mounting: Mounting,
+    /// Bridge sensitivity per sensor axis, device units per microtesla.
+    pub sensitivity_per_ut: [f64; 3],
+    pub iron: Option<IronCorrection>,
+    pub deviation: DeviationCurve,
+    /// Declination in degrees east positive, and its source.
+    pub declination: Option<(f64, DeclinationSource)>,
+    pub offset_schedule: OffsetSchedule,
+    /// Averaging time of the offset tracker, s.
+    pub offset_tau_s: f64,
+    /// A change of offset larger than this, in microtesla, is a jump.
+    pub offset_jump_ut: f64,
+    /// Heading damping time constant, s (0: none).
+    pub damping_tau_s: f64,
+    /// Rate-of-turn smoothing time constant, s.
+    pub rot_tau_s: f64,
+    /// Tilt low-pass time constant, s (0: none).
+    pub tilt_tau_s: f64,
+    /// A tilt sample older than this is stale, s.
+    pub tilt_stale_s: f64,
+    /// Beyond this pitch or roll, degrees, the heading is invalid.
+    pub max_tilt_deg: f64,
+    pub expected_field: Option<ExpectedField>,
+    pub disturbance: DisturbanceThresholds,
+    pub motion: MotionConfig,
+    /// 1-sigma field error per axis (noise, linearity, hysteresis,
+    /// repeatability, quantization), microtesla.
+    pub field_sigma_ut: f64,
+    /// 1-sigma tilt error per axis when static, degrees.
+    pub tilt_sigma_deg: f64,
+}
+
+impl Default for CompassConfig {
+    fn default() -> Self {
+        CompassConfig {
+            mag_mounting: Mounting::identity(),
+            accel_mounting: Mounting::identity(),
+            sensitivity_per_ut: [1.0; 3],
+            iron: None,
+            deviation: DeviationCurve::default(),
+            declination: None,
+            offset_schedule: OffsetSchedule::EverySample,
+            offset_tau_s: 10.0,
+            offset_jump_ut: 5.0,
+            damping_tau_s: 0.0,
+            rot_tau_s: 1.0,
+            tilt_tau_s: 0.0,
+            tilt_stale_s: 1.0,
+            max_tilt_deg: 60.0,
+            expected_field: None,
+            disturbance: DisturbanceThresholds::default(),
+            motion: MotionConfig::default(),
+            // The seed's sensor table: 0.49 mG RSS = 0.049 uT.
+            field_sigma_ut: 0.049,
+            tilt_sigma_deg: 0.1,
+        }
+    }
+}
+
+/// Counters for `STATUS`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CoreStats {
+    pub mag_samples: u64,
+    pub tilt_samples: u64,
+    pub tilt_rejected: u64,
+    pub mag_rejected: u64,
+    pub offset_refreshes: u64,
+    pub offset_jumps: u64,
+    pub reports: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct TiltState {
+    tilt: Tilt,
+    t_s: f64,
+    rate_dps: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SpeedState {
+    sog_mps: f64,
+    t_s: f64,
+    accel_mps2: f64,
+}
+
+/// The compass state machine.
+#[derive(Debug, Clone)]
+pub struct Compass {
+    cfg: CompassConfig,
+    tracker: OffsetTracker,
+    last_offset: Option<[f64; 3]>,
+    last_refresh_t: Option<f64>,
+    samples_since_refresh: u32,
+    refresh_requested: bool,
+    tilt: Option<TiltState>,
+    pitch_lp: LowPass,
+    roll_lp: LowPass,
+    speed: Option<SpeedState>,
+    // Kinematic correction (lagged like the sensor), in g: (forward, right).
+    kin_corr: (f64, f64),
+    kin_t: Option<f64>,
+    damper: HeadingDamper,
+    rot: RateOfTurn,
+    field_avg: LowPass,
+    dip_avg: LowPass,
+    seq: u64,
+    reports: VecDeque<Attitude>,
+    actions: VecDeque<Action>,
+    stats: CoreStats,
+}
+
+impl Compass {
+    pub fn new(cfg: CompassConfig) -> Self {
+        let jump_units = cfg.offset_jump_ut
+            * cfg
+                .sensitivity_per_ut
+                .iter()
+                .fold(0.0f64, |a, b| a.max(b.abs()));
+        let mut c = Compass {
+            tracker: OffsetTracker::new(cfg.offset_tau_s, jump_units),
+            last_offset: None,
+            last_refresh_t: None,
+            samples_since_refresh: 0,
+            refresh_requested: false,
+            tilt: None,
+            pitch_lp: LowPass::new(cfg.tilt_tau_s),
+            roll_lp: LowPass::new(cfg.tilt_tau_s),
+            speed: None,
+            kin_corr: (0.0, 0.0),
+            kin_t: None,
+            damper: HeadingDamper::new(cfg.damping_tau_s),
+            rot: RateOfTurn::new(cfg.rot_tau_s),
+            field_avg: LowPass::new(cfg.disturbance.tau_s),
+            dip_avg: LowPass::new(cfg.disturbance.tau_s),
+            seq: 0,
+            reports: VecDeque::new(),
+            actions: VecDeque::new(),
+            stats: CoreStats::default(),
+            cfg,
+        };
+        c.request_refresh_if_due(0.0);
+        c
+    }
+
+    pub fn config(&self) -> &CompassConfig {
+        &self.cfg
+    }
+    pub fn stats(&self) -> CoreStats {
+        self.stats
+    }
+    pub fn offset_tracker(&self) -> &OffsetTracker {
+        &self.tracker
+    }
+
+    /// Replaces the hard/soft-iron correction (a committed calibration).
+    pub fn set_iron(&mut self, iron: Option<IronCorrection>) {
+        self.cfg.iron = iron;
+    }
+    pub fn set_deviation(&mut self, d: DeviationCurve) {
+        self.cfg.deviation = d;
+    }
+    pub fn set_declination(&mut self, d: Option<(f64, DeclinationSource)>) {
+        self.cfg.declination = d;
+    }
+    pub fn set_expected_field(&mut self, e: Option<ExpectedField>) {
+        self.cfg.expected_field = e;
+    }
+    pub fn set_damping(&mut self, tau_s: f64) {
+        self.cfg.damping_tau_s = tau_s;
+        self.damper.set_tau(tau_s);
+    }
+
+    /// The next thing acquisition should do, if any.
+    pub fn poll_action(&mut self) -> Option<Action> {
+        self.actions.pop_front()
+    }
+
+    /// The next attitude report, if any.
+    pub fn poll_report(&mut self) -> Option<Attitude> {
+        self.reports.pop_front()
+    }
+
+    fn request_refresh_if_due(&mut self, now_s: f64) {
+        let due = match self.cfg.offset_schedule {
+            OffsetSchedule::EverySample => true,
+            OffsetSchedule::EveryNSamples(n) => {
+                self.last_offset.is_none() || self.samples_since_refresh >= n.max(1)
+            }
+            OffsetSchedule::EverySeconds(s) => match self.last_refresh_t {
+                None => true,
+                Some(t) => now_s - t >= s,
+            },
+        };
+        if due && !self.refresh_requested {
+            self.refresh_requested = true;
+            self.actions.push_back(Action::RefreshOffset);
+        }
+    }
+
+    /// Speed over ground from GPS or a log.
+    pub fn handle_motion(&mut self, aid: MotionAid, now_s: f64) {
+        if !aid.sog_mps.is_finite() || aid.sog_mps < 0.0 {
+            return;
+        }
+        let accel = match self.speed {
+            Some(s) if now_s > s.t_s && now_s - s.t_s < 5.0 => {
+                let a = (aid.sog_mps - s.sog_mps) / (now_s - s.t_s);
+                s.accel_mps2 + alpha(now_s - s.t_s, 2.0) * (a - s.accel_mps2)
+            }
+            _ => 0.0,
+        };
+        self.speed = Some(SpeedState {
+            sog_mps: aid.sog_mps,
+            t_s: now_s,
+            accel_mps2: accel,
+        });
+    }
+
+    /// A tilt sample at `now_s`.
+    pub fn handle_tilt(&mut self, sample: TiltSample, now_s: f64) {
+        let t = match sample {
+            TiltSample::Inclinometer {
+                forward_deg,
+                side_deg,
+            } => from_inclinometer(forward_deg, side_deg),
+            TiltSample::Accel(f) => from_accel(&self.cfg.accel_mounting.to_body(&Vector3::from(f))),
+            TiltSample::Euler {
+                pitch_deg,
+                roll_deg,
+            } => {
+                if pitch_deg.is_finite() && roll_deg.is_finite() {
+                    Ok(Tilt::from_deg(pitch_deg, roll_deg))
+                } else {
+                    Err(super::tilt::TiltError::NotFinite)
+                }
+            }
+        };
+        let Ok(raw) = t else {
+            self.stats.tilt_rejected += 1;
+            return;
+        };
+        self.stats.tilt_samples += 1;
+        let raw = self.turn_corrected(raw, now_s);
+        let pitch = self.pitch_lp.update(raw.pitch_rad, now_s);
+        let roll = self.roll_lp.update(raw.roll_rad, now_s);
+        let tilt = Tilt {
+            pitch_rad: pitch,
+            roll_rad: roll,
+        };
+        let rate_dps = match self.tilt {
+            Some(prev) if now_s > prev.t_s => {
+                let inst = (tilt.pitch_rad - prev.tilt.pitch_rad)
+                    .abs()
+                    .max((tilt.roll_rad - prev.tilt.roll_rad).abs())
+                    .to_degrees()
+                    / (now_s - prev.t_s);
+                prev.rate_dps + alpha(now_s - prev.t_s, 0.5) * (inst - prev.rate_dps)
+            }
+            Some(prev) => prev.rate_dps,
+            None => 0.0,
+        };
+        self.tilt = Some(TiltState {
+            tilt,
+            t_s: now_s,
+            rate_dps,
+        });
+    }
+
+    fn speed_now(&self, now_s: f64) -> Option<SpeedState> {
+        self.speed
+            .filter(|s| now_s - s.t_s <= self.cfg.motion.speed_max_age_s)
+    }
+
+    /// Removes the apparent gravity of turns and speed changes from a tilt
+    /// reading: the tilt sensor feels `a - g`; with speed v and rate of turn
+    /// w the body sees a = (dv/dt, v w, 0). The correction is lagged like the
+    /// sensor so that both line up.
+    fn turn_corrected(&mut self, raw: Tilt, now_s: f64) -> Tilt {
+        let m = self.cfg.motion;
+        let target = match (
+            m.turn_compensation,
+            self.speed_now(now_s),
+            self.rot.rate_dps(),
+        ) {
+            (true, Some(s), Some(w_dps)) => (
+                s.accel_mps2 / STANDARD_GRAVITY,
+                s.sog_mps * w_dps.to_radians() / STANDARD_GRAVITY,
+            ),
+            _ => (0.0, 0.0),
+        };
+        let a = match self.kin_t {
+            Some(t0) => alpha(now_s - t0, m.tilt_sensor_tau_s),
+            None => 1.0,
+        };
+        self.kin_t = Some(now_s);
+        self.kin_corr.0 += a * (target.0 - self.kin_corr.0);
+        self.kin_corr.1 += a * (target.1 - self.kin_corr.1);
+        if self.kin_corr == (0.0, 0.0) {
+            return raw;
+        }
+        // Apparent specific force (in g) minus the kinematic part.
+        let f = accel_at_rest(raw) - Vector3::new(self.kin_corr.0, self.kin_corr.1, 0.0);
+        from_accel(&f).unwrap_or(raw)
+    }
+
+    /// A magnetometer sample at `now_s`: produces one report.
+    pub fn handle_mag(&mut self, sample: MagSample, now_s: f64) {
+        let s = self.cfg.sensitivity_per_ut;
+        let mut flags = Flags::default();
+        let sensor_ut = match sample {
+            MagSample::SetReset { set, reset } => {
+                let mut f = [0.0; 3];
+                let mut off = [0.0; 3];
+                for a in 0..3 {
+                    let (h, o) = field_and_offset(set[a], reset[a], s[a]);
+                    f[a] = h;
+                    off[a] = o;
+                }
+                if self.tracker.update(off, now_s).is_some() {
+                    self.stats.offset_jumps += 1;
+                    flags.offset_jump = true;
+                }
+                self.last_offset = Some(off);
+                self.last_refresh_t = Some(now_s);
+                self.samples_since_refresh = 0;
+                self.refresh_requested = false;
+                self.stats.offset_refreshes += 1;
+                f
+            }
+            MagSample::Single { state, value } => {
+                let Some(off) = self.last_offset else {
+                    // No offset yet: cannot remove it. Ask for a full cycle.
+                    self.stats.mag_rejected += 1;
+                    self.request_refresh_if_due(now_s);
+                    return;
+                };
+                self.samples_since_refresh += 1;
+                let mut f = [0.0; 3];
+                for a in 0..3 {
+                    f[a] = field_from_single(value[a], state == StrapState::Reset, off[a], s[a]);
+                }
+                f
+            }
+            MagSample::FieldUt(f) => f,
+        };
+        if !sensor_ut.iter().all(|v| v.is_finite()) {
+            self.stats.mag_rejected += 1;
+            return;
+        }
+        self.stats.mag_samples += 1;
+        self.request_refresh_if_due(now_s);
+
+        let raw_body = self.cfg.mag_mounting.to_body(&Vector3::from(sensor_ut));
+        let m = match &self.cfg.iron {
+            Some(c) => c.apply(&raw_body),
+            None => {
+                flags.uncalibrated = true;
+                raw_body
+            }
+        };
+
+        // Tilt: latest sample, flagged when stale.
+        let (tilt, tilt_rate_dps) = match self.tilt {
+            Some(ts) => {
+                if now_s - ts.t_s > self.cfg.tilt_stale_s {
+                    flags.tilt_stale = true;
+                }
+                (ts.tilt, ts.rate_dps)
+            }
+            None => {
+                flags.tilt_stale = true;
+                (Tilt::default(), 0.0)
+            }
+        };
+        let (pitch_deg, roll_deg) = (tilt.pitch_deg(), tilt.roll_deg());
+        let mut pitch_st = StatusLetter::N;
+        let mut roll_st = StatusLetter::N;
+        if pitch_deg.abs() > self.cfg.max_tilt_deg {
+            flags.tilt_out_of_range = true;
+            pitch_st = if pitch_deg > 0.0 {
+                StatusLetter::P
+            } else {
+                StatusLetter::L
+            };
+        }
+        if roll_deg.abs() > self.cfg.max_tilt_deg {
+            flags.tilt_out_of_range = true;
+            roll_st = if roll_deg > 0.0 {
+                StatusLetter::P
+            } else {
+                StatusLetter::L
+            };
+        }
+
+        let (xh, yh) = tilt_compensate(&m, tilt.pitch_rad, tilt.roll_rad);
+        let down = levelled_down(&m, tilt.pitch_rad, tilt.roll_rad);
+        let horizontal = xh.hypot(yh);
+        let field_ut = m.norm();
+        let dip_deg = down.atan2(horizontal).to_degrees();
+        let compass = heading_deg(xh, yh);
+        if compass.is_none() {
+            flags.heading_invalid = true;
+        }
+        let compass = compass.unwrap_or(0.0);
+
+        // Rate of turn from the undamped heading; dynamics.
+        let rot_dpm = self.rot.update(compass, now_s);
+        let rot_dps = rot_dpm.unwrap_or(0.0) / 60.0;
+        if rot_dps.abs() > self.cfg.motion.dynamic_rot_dps
+            || tilt_rate_dps > self.cfg.motion.dynamic_tilt_rate_dps
+        {
+            flags.dynamic = true;
+        }
+
+        // Disturbance: averaged field and dip against the expected ones.
+        let field_avg = self.field_avg.update(field_ut, now_s);
+        let dip_avg = self.dip_avg.update(dip_deg, now_s);
+        let mut mag_st = if flags.uncalibrated {
+            StatusLetter::C
+        } else {
+            StatusLetter::N
+        };
+        let mut disturbance_extra_deg = 0.0;
+        if let Some(exp) = self.cfg.expected_field {
+            let d = self.cfg.disturbance;
+            let field_dev_pct = 100.0 * (field_avg - exp.total_ut) / exp.total_ut;
+            let dip_dev = dip_avg - exp.dip_deg;
+            let letter_for = |dev: f64, warn: f64, alarm: f64| {
+                if dev <= -alarm {
+                    StatusLetter::L
+                } else if dev >= alarm {
+                    StatusLetter::P
+                } else if dev <= -warn {
+                    StatusLetter::M
+                } else if dev >= warn {
+                    StatusLetter::O
+                } else {
+                    StatusLetter::N
+                }
+            };
+            let fl = letter_for(field_dev_pct, d.field_warn_pct, d.field_alarm_pct);
+            let dl = letter_for(dip_dev, d.dip_warn_deg, d.dip_alarm_deg);
+            let rank = |l: StatusLetter| match l {
+                StatusLetter::L | StatusLetter::P => 2,
+                StatusLetter::M | StatusLetter::O => 1,
+                _ => 0,
+            };
+            let worst = if rank(dl) > rank(fl) { dl } else { fl };
+            if rank(worst) > 0 {
+                mag_st = worst;
+                flags.magnetic_disturbance = true;
+                if rank(worst) == 2 {
+                    flags.heading_invalid = true;
+                }
+                // An unknown disturbing field of the size of the mismatch
+                // (vector difference of expected and measured) can turn the
+                // horizontal field by up to atan(|dB| / H).
+                let exp_h = exp.total_ut * exp.dip_deg.to_radians().cos();
+                let exp_v = exp.total_ut * exp.dip_deg.to_radians().sin();
+                let meas_h = field_avg * dip_avg.to_radians().cos();
+                let meas_v = field_avg * dip_avg.to_radians().sin();
+                let db = (meas_h - exp_h).hypot(meas_v - exp_v);
+                disturbance_extra_deg = (db / horizontal.max(1e-9)).atan().to_degrees();
+            }
+        }
+        if flags.tilt_out_of_range {
+            flags.heading_invalid = true;
+        }
+
+        // Deviation, declination, damping.
+        let deviation_deg = self.cfg.deviation.at(compass);
+        let mheading_raw = wrap360(compass + deviation_deg);
+        let mheading = self.damper.update(mheading_raw, now_s);
+        let (heading_true, declination_deg, declination_source) = match self.cfg.declination {
+            Some((d, src)) => (Some(wrap360(mheading + d)), Some(d), src),
+            None => (None, None, DeclinationSource::None),
+        };
+
+        // Uncertainty from live quantities.
+        let mut tilt_sigma = self.cfg.tilt_sigma_deg;
+        let mut extra = disturbance_extra_deg;
+        if flags.tilt_stale {
+            tilt_sigma = tilt_sigma.max(2.0);
+        }
+        if flags.dynamic {
+            let compensated = self.cfg.motion.turn_compensation && self.speed_now(now_s).is_some();
+            let v = self
+                .speed_now(now_s)
+                .map(|s| s.sog_mps)
+                .unwrap_or(self.cfg.motion.assumed_speed_mps);
+            let false_tilt_deg = (v * rot_dps.to_radians() / STANDARD_GRAVITY)
+                .atan()
+                .to_degrees()
+                .abs();
+            // Compensated: what is left is the error of the correction (about a fifth).
+            let residual = if compensated { 0.2 } else { 1.0 };
+            tilt_sigma = tilt_sigma.hypot(residual * false_tilt_deg + 0.05 * tilt_rate_dps);
+            extra = extra.hypot(0.0);
+        }
+        let heading_sigma_deg = heading_sigma_deg(&SigmaInputs {
+            horizontal_ut: horizontal,
+            dip_deg,
+            heading_deg: compass,
+            field_sigma_ut: self.cfg.field_sigma_ut,
+            calibration_residual_ut: self.cfg.iron.map(|c| c.residual_ut).unwrap_or(0.0),
+            pitch_sigma_deg: tilt_sigma,
+            roll_sigma_deg: tilt_sigma,
+            extra_deg: extra,
+        });
+
+        self.seq += 1;
+        self.stats.reports += 1;
+        self.reports.push_back(Attitude {
+            seq: self.seq,
+            t_s: now_s,
+            heading_deg: heading_true,
+            mheading_deg: mheading,
+            compass_heading_deg: compass,
+            pitch_deg,
+            roll_deg,
+            declination_deg,
+            declination_source,
+            deviation_deg,
+            rot_dpm,
+            heading_sigma_deg,
+            field_ut,
+            dip_deg,
+            field_body_ut: [m.x, m.y, m.z],
+            raw_body_ut: [raw_body.x, raw_body.y, raw_body.z],
+            mag_st,
+            pitch_st,
+            roll_st,
+            flags,
+        });
+        // Keep the queue bounded if nobody polls.
+        while self.reports.len() > 64 {
+            self.reports.pop_front();
+        }
+    }
+
+    /// The heading difference helper for callers comparing reports.
+    pub fn heading_error(a_deg: f64, b_deg: f64) -> f64 {
+        wrap180(a_deg - b_deg)
+    }
+}
