@@ -7,6 +7,7 @@
 //! `core`, `calib` and `nmea` are pure: no I/O, no clock, no async. Time comes
 //! in as a parameter.
 
+pub mod acquisition;
 pub mod calib;
 pub mod core;
 pub mod daemon;

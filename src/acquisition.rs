@@ -1,0 +1,268 @@
+//! The acquisition thread: the one place that owns the sensor buses and the
+//! compass core. It paces sensor cycles, performs the strap actions the core
+//! asks for, feeds samples to the core and hands every report to the
+//! publishers through a broadcast channel that never blocks it.
+//!
+//! Blocking bus I/O lives here, on its own OS thread, never on the tokio
+//! runtime. Sources (hardware backends, the simulator, a recording) implement
+//! [`SensorSource`].
+
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::sample::Action;
+use crate::core::{
+    Attitude, Compass, DeclinationSource, DeviationCurve, ExpectedField, IronCorrection, MagSample,
+    MotionAid, TiltSample,
+};
+
+/// The true attitude, from the simulator only.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    pub heading_deg: f64,
+    pub mheading_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+}
+
+/// One thing a source observed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SensorEvent {
+    Mag(MagSample),
+    Tilt(TiltSample),
+    Motion(MotionAid),
+    /// Simulator truth for the next magnetometer sample of the same cycle.
+    Truth(Truth),
+}
+
+/// Health of one device, for `STATUS`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct DeviceStatus {
+    /// e.g. "magnetometer", "tilt", "strap", "gps".
+    pub role: String,
+    /// Chip or protocol and path, e.g. "ads1115 /dev/i2c-1 0x48".
+    pub device: String,
+    /// "ok", "degraded", "missing", "error".
+    pub state: String,
+    /// Source time of the last good sample, seconds.
+    pub last_good_s: Option<f64>,
+    pub errors: u64,
+    pub reopen_attempts: u64,
+    /// The last error in words.
+    pub last_error: Option<String>,
+}
+
+/// A failure of one cycle. The loop counts it and goes on.
+#[derive(Debug, thiserror::Error)]
+#[error("{device}: {message}")]
+pub struct SourceError {
+    pub device: String,
+    pub message: String,
+}
+
+/// A producer of raw samples: hardware backends and the simulator.
+pub trait SensorSource: Send {
+    /// Performs one acquisition cycle at source time `now_s` (blocking I/O
+    /// allowed). `refresh_offset` asks for a full SET/RESET cycle. Returns the
+    /// events with their time stamps, in order.
+    fn cycle(
+        &mut self,
+        now_s: f64,
+        refresh_offset: bool,
+    ) -> Result<Vec<(f64, SensorEvent)>, SourceError>;
+    /// The cycle period, seconds.
+    fn period_s(&self) -> f64;
+    /// Device health.
+    fn devices(&self) -> Vec<DeviceStatus>;
+}
+
+/// A report as published: the core's attitude, and the truth when simulated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Published {
+    pub att: Attitude,
+    pub truth: Option<Truth>,
+    /// Wall-clock time of the sample (UNIX seconds), for the `time` field.
+    pub unix_s: f64,
+    /// When the report left the core, for latency measurement.
+    pub produced: Instant,
+}
+
+/// Changes the daemon sends to the core while it runs.
+#[derive(Debug, Clone)]
+pub enum CoreCommand {
+    SetIron(Option<IronCorrection>),
+    SetDeviation(DeviationCurve),
+    SetDeclination(Option<(f64, DeclinationSource)>),
+    SetExpectedField(Option<ExpectedField>),
+    SetDamping(f64),
+    Motion(MotionAid),
+    Stop,
+}
+
+/// Shared view of the acquisition's health.
+#[derive(Debug, Clone, Default)]
+pub struct AcqStatus {
+    pub cycles: u64,
+    pub cycle_errors: u64,
+    pub last_error: Option<String>,
+    pub devices: Vec<DeviceStatus>,
+    pub core: crate::core::CoreStats,
+    pub offset_estimate: Option<[f64; 3]>,
+    pub offset_rate_per_s: [f64; 3],
+    /// Monotonic progress counter for the watchdog: cycles that produced a report.
+    pub progress: u64,
+    pub overruns: u64,
+}
+
+/// Handle to a running acquisition thread.
+pub struct Acquisition {
+    pub commands: mpsc::Sender<CoreCommand>,
+    pub status: Arc<Mutex<AcqStatus>>,
+    pub thread: std::thread::JoinHandle<()>,
+}
+
+/// Runs one source through the core for `cycles` cycles without pacing,
+/// collecting reports: the offline path (`replay`, benchmarks, tests).
+pub fn run_offline(
+    source: &mut dyn SensorSource,
+    compass: &mut Compass,
+    start_s: f64,
+    cycles: usize,
+) -> Vec<(Attitude, Option<Truth>)> {
+    let mut out = Vec::with_capacity(cycles);
+    let dt = source.period_s();
+    for k in 0..cycles {
+        let now = start_s + k as f64 * dt;
+        let mut refresh = false;
+        while let Some(a) = compass.poll_action() {
+            if a == Action::RefreshOffset {
+                refresh = true;
+            }
+        }
+        let Ok(events) = source.cycle(now, refresh) else {
+            continue;
+        };
+        feed(compass, events, |att, truth| out.push((att, truth)));
+    }
+    out
+}
+
+/// Feeds one cycle's events to the core and passes each report on.
+pub fn feed(
+    compass: &mut Compass,
+    events: Vec<(f64, SensorEvent)>,
+    mut sink: impl FnMut(Attitude, Option<Truth>),
+) {
+    let mut truth = None;
+    for (t, ev) in events {
+        match ev {
+            SensorEvent::Mag(m) => {
+                compass.handle_mag(m, t);
+                while let Some(att) = compass.poll_report() {
+                    sink(att, truth.take());
+                }
+            }
+            SensorEvent::Tilt(s) => compass.handle_tilt(s, t),
+            SensorEvent::Motion(m) => compass.handle_motion(m, t),
+            SensorEvent::Truth(tr) => truth = Some(tr),
+        }
+    }
+}
+
+/// Starts the acquisition thread. Reports go to `tx` (a tokio broadcast
+/// sender: `send` never blocks; slow receivers lose old reports).
+pub fn spawn(
+    mut source: Box<dyn SensorSource>,
+    mut compass: Compass,
+    tx: tokio::sync::broadcast::Sender<Arc<Published>>,
+) -> std::io::Result<Acquisition> {
+    let (cmd_tx, cmd_rx) = mpsc::channel::<CoreCommand>();
+    let status = Arc::new(Mutex::new(AcqStatus::default()));
+    let st = status.clone();
+    let thread = std::thread::Builder::new()
+        .name("acquisition".into())
+        .spawn(move || {
+            let period = Duration::from_secs_f64(source.period_s().max(1e-4));
+            let t0 = Instant::now();
+            let unix0 = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs_f64())
+                .unwrap_or(0.0);
+            let mut next = t0;
+            loop {
+                // Commands first.
+                loop {
+                    match cmd_rx.try_recv() {
+                        Ok(CoreCommand::Stop) | Err(mpsc::TryRecvError::Disconnected) => return,
+                        Ok(CoreCommand::SetIron(i)) => compass.set_iron(i),
+                        Ok(CoreCommand::SetDeviation(d)) => compass.set_deviation(d),
+                        Ok(CoreCommand::SetDeclination(d)) => compass.set_declination(d),
+                        Ok(CoreCommand::SetExpectedField(e)) => compass.set_expected_field(e),
+                        Ok(CoreCommand::SetDamping(t)) => compass.set_damping(t),
+                        Ok(CoreCommand::Motion(m)) => {
+                            let now_s = t0.elapsed().as_secs_f64();
+                            compass.handle_motion(m, now_s)
+                        }
+                        Err(mpsc::TryRecvError::Empty) => break,
+                    }
+                }
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                } else if now - next > period * 4 {
+                    // Far behind (a slow bus): skip instead of bursting.
+                    next = now;
+                    if let Ok(mut s) = st.lock() {
+                        s.overruns += 1;
+                    }
+                }
+                next += period;
+                let now_s = t0.elapsed().as_secs_f64();
+                let mut refresh = false;
+                while let Some(a) = compass.poll_action() {
+                    if a == Action::RefreshOffset {
+                        refresh = true;
+                    }
+                }
+                let result = source.cycle(now_s, refresh);
+                let mut produced = 0u64;
+                let mut err = None;
+                match result {
+                    Ok(events) => feed(&mut compass, events, |att, truth| {
+                        produced += 1;
+                        let p = Published {
+                            unix_s: unix0 + att.t_s,
+                            att,
+                            truth,
+                            produced: Instant::now(),
+                        };
+                        // No receivers is fine; never blocks.
+                        let _ = tx.send(Arc::new(p));
+                    }),
+                    Err(e) => err = Some(e.to_string()),
+                }
+                if let Ok(mut s) = st.lock() {
+                    s.cycles += 1;
+                    if let Some(e) = err {
+                        s.cycle_errors += 1;
+                        s.last_error = Some(e);
+                    }
+                    if produced > 0 {
+                        s.progress += 1;
+                    }
+                    s.devices = source.devices();
+                    s.core = compass.stats();
+                    s.offset_estimate = compass.offset_tracker().estimate();
+                    s.offset_rate_per_s = compass.offset_tracker().rate_per_s();
+                }
+            }
+        })?;
+    Ok(Acquisition {
+        commands: cmd_tx,
+        status,
+        thread,
+    })
+}
