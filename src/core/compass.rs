@@ -122,6 +122,10 @@ pub struct MotionConfig {
     pub dynamic_tilt_rate_dps: f64,
     /// Speed assumed for the uncertainty when none is known, m/s.
     pub assumed_speed_mps: f64,
+    /// Smoothing of the rate of turn used for the correction, s. It closes a
+    /// loop (the corrected tilt moves the heading, whose rate feeds the
+    /// correction), so it must be slow enough to keep the loop gain small.
+    pub rate_tau_s: f64,
 }
 
 impl Default for MotionConfig {
@@ -133,6 +137,7 @@ impl Default for MotionConfig {
             dynamic_rot_dps: 1.0,
             dynamic_tilt_rate_dps: 15.0,
             assumed_speed_mps: 3.0,
+            rate_tau_s: 2.0,
         }
     }
 }
@@ -246,6 +251,7 @@ pub struct Compass {
     kin_t: Option<f64>,
     damper: HeadingDamper,
     rot: RateOfTurn,
+    turn_rate: RateOfTurn,
     field_avg: LowPass,
     dip_avg: LowPass,
     seq: u64,
@@ -275,6 +281,7 @@ impl Compass {
             kin_t: None,
             damper: HeadingDamper::new(cfg.damping_tau_s),
             rot: RateOfTurn::new(cfg.rot_tau_s),
+            turn_rate: RateOfTurn::new(cfg.motion.rate_tau_s),
             field_avg: LowPass::new(cfg.disturbance.tau_s),
             dip_avg: LowPass::new(cfg.disturbance.tau_s),
             seq: 0,
@@ -425,7 +432,7 @@ impl Compass {
         let target = match (
             m.turn_compensation,
             self.speed_now(now_s),
-            self.rot.rate_dps(),
+            self.turn_rate.rate_dps(),
         ) {
             (true, Some(s), Some(w_dps)) => (
                 s.accel_mps2 / STANDARD_GRAVITY,
@@ -550,6 +557,7 @@ impl Compass {
 
         // Rate of turn from the undamped heading; dynamics.
         let rot_dpm = self.rot.update(compass, now_s);
+        self.turn_rate.update(compass, now_s);
         let rot_dps = rot_dpm.unwrap_or(0.0) / 60.0;
         if rot_dps.abs() > self.cfg.motion.dynamic_rot_dps
             || tilt_rate_dps > self.cfg.motion.dynamic_tilt_rate_dps
