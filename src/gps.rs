@@ -289,8 +289,10 @@ impl GpsState {
     }
 
     fn apply_rmc(&mut self, rmc: &RmcData, now_s: f64) -> GpsUpdate {
-        let utc = match (rmc.fix_date.and_then(to_time_date), rmc.fix_time.and_then(to_time_time))
-        {
+        let utc = match (
+            rmc.fix_date.and_then(to_time_date),
+            rmc.fix_time.and_then(to_time_time),
+        ) {
             (Some(d), Some(t)) => Some(PrimitiveDateTime::new(d, t)),
             _ => None,
         };
@@ -315,7 +317,8 @@ impl GpsState {
         let has_fix = position.is_some();
         let (sog_mps, cog_deg, magnetic_variation_deg) = if has_fix {
             (
-                rmc.speed_over_ground.map(|kn| f32_decimal(kn) * MPS_PER_KNOT),
+                rmc.speed_over_ground
+                    .map(|kn| f32_decimal(kn) * MPS_PER_KNOT),
                 rmc.true_course.map(f32_decimal),
                 rmc.magnetic_variation.map(f32_decimal),
             )
@@ -394,10 +397,8 @@ impl GpsState {
         if self.fix_lost || age_s > max_age_s {
             return None;
         }
-        let fresh = |s: Option<Stamped<f64>>| {
-            s.filter(|s| now_s - s.at_s <= max_age_s)
-                .map(|s| s.value)
-        };
+        let fresh =
+            |s: Option<Stamped<f64>>| s.filter(|s| now_s - s.at_s <= max_age_s).map(|s| s.value);
         Some(Fix {
             position: p.value,
             age_s,
@@ -558,12 +559,20 @@ mod tests {
     fn drops_are_counted_by_reason() {
         let mut s = GpsState::new();
         assert!(matches!(
-            s.handle_line("$GPRMC,094737,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,A*1E", 0.0),
-            Err(GpsLineError::BadChecksum { found: 0x1E, computed: 0x1F })
+            s.handle_line(
+                "$GPRMC,094737,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,A*1E",
+                0.0
+            ),
+            Err(GpsLineError::BadChecksum {
+                found: 0x1E,
+                computed: 0x1F
+            })
         ));
         assert!(matches!(
             s.handle_line("\u{1}\u{7f}garbage", 0.0),
-            Err(GpsLineError::Garbage(NmeaError::NotPrintable { position: 0 }))
+            Err(GpsLineError::Garbage(NmeaError::NotPrintable {
+                position: 0
+            }))
         ));
         assert!(matches!(
             s.handle_line("GPRMC,094737,A", 0.0),
@@ -581,11 +590,17 @@ mod tests {
         // Good checksum, fields that are not an RMC.
         assert!(matches!(
             s.handle_line(&line("GPRMC,xx,Q,,,,"), 0.0),
-            Err(GpsLineError::Malformed { sentence: "RMC", .. })
+            Err(GpsLineError::Malformed {
+                sentence: "RMC",
+                ..
+            })
         ));
         // Other sentences and proprietary ones are ignored, not errors.
         assert_eq!(s.handle_line("$HEHDT,4.0,T*2B", 0.0), Ok(None));
-        assert_eq!(s.handle_line("$PFEC,AIcmd,0,35,A,01062011,130711*05", 0.0), Ok(None));
+        assert_eq!(
+            s.handle_line("$PFEC,AIcmd,0,35,A,01062011,130711*05", 0.0),
+            Ok(None)
+        );
         assert_eq!(
             s.handle_line("!AIVDO,1,1,,B,13`kvwO005wJnb0Lfo:@7P8F05`L,0*5B", 0.0),
             Ok(None)

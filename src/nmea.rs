@@ -95,6 +95,15 @@ pub enum NmeaError {
         /// Byte offset of the first offending byte.
         position: usize,
     },
+    /// A reserved character inside the sentence: usually two sentences run
+    /// together, whose checksums can cancel out.
+    #[error("reserved character {ch:?} inside the sentence at position {position}")]
+    Reserved {
+        /// The character (`$`, `!`, `*`, `\` or `~`).
+        ch: char,
+        /// Byte offset in the line.
+        position: usize,
+    },
     /// A received line without `*hh`.
     #[error("line has no '*' checksum")]
     NoChecksum,
@@ -145,6 +154,12 @@ pub fn verify(line: &str) -> Result<&str, NmeaError> {
     };
     let star = rest.rfind('*').ok_or(NmeaError::NoChecksum)?;
     let (body, tail) = (&rest[..star], &rest[star + 1..]);
+    if let Some(position) = body.bytes().position(|b| b"$!*\\~".contains(&b)) {
+        return Err(NmeaError::Reserved {
+            ch: char::from(body.as_bytes()[position]),
+            position: position + 1,
+        });
+    }
     if tail.len() != 2 || !tail.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(NmeaError::BadChecksumField(tail.to_string()));
     }
@@ -690,6 +705,14 @@ mod tests {
         assert_eq!(
             verify("$HEHDT,4.0,T*2B1"),
             Err(NmeaError::BadChecksumField("2B1".into()))
+        );
+        // Two sentences run together: the checksums cancel, the `$` gives it away.
+        assert_eq!(
+            verify("$HEHDT,4.0,T*2B$HEHDT,4.0,T*2B$HEHDT,4.0,T*2B"),
+            Err(NmeaError::Reserved {
+                ch: '*',
+                position: 12
+            })
         );
         assert_eq!(
             verify("$HEHDT,4\u{0}.0,T*2B"),
