@@ -1,0 +1,1 @@
+//! linein (in progress)
