@@ -38,16 +38,27 @@ delta() {
     echo "$sign$(fmt "$d")"
 }
 
-# The checks whose result differs from the unit as shipped: "fails" lists
-# those that fail now (or fail with a larger exposure), "passes" those that
-# failed as shipped and pass now.
+# The checks whose result differs from the unit as shipped, with the exposure
+# systemd gives each: "worse" for checks that fail now or fail by more,
+# "better" for checks that failed as shipped and pass now or fail by less.
 changed() {
     failing "$1" > "$work/now"
-    worse="$(comm -13 "$work/base" "$work/now" | awk '{ printf "%s%s %s", sep, $1, $2; sep = ", " }')"
-    better="$(comm -23 "$work/base" "$work/now" | awk '{ printf "%s%s %s", sep, $1, $2; sep = ", " }')"
-    [ -n "$worse" ] && printf 'fails: %s' "$worse"
+    awk '
+        FNR == NR { base[$1] = $2; next }
+        { now[$1] = $2 }
+        END {
+            for (k in now)
+                if (!(k in base)) print "worse " k " " now[k]
+                else if (now[k] > base[k]) print "worse " k " " base[k] "->" now[k]
+            for (k in base)
+                if (!(k in now)) print "better " k " (was " base[k] ")"
+                else if (now[k] < base[k]) print "better " k " " base[k] "->" now[k]
+        }' "$work/base" "$work/now" | sort | sed 's/|/\\|/g' > "$work/changes"
+    worse="$(sed -n 's/^worse //p' "$work/changes" | paste -sd, - | sed 's/,/, /g')"
+    better="$(sed -n 's/^better //p' "$work/changes" | paste -sd, - | sed 's/,/, /g')"
+    [ -n "$worse" ] && printf 'worse: %s' "$worse"
     [ -n "$worse" ] && [ -n "$better" ] && printf '; '
-    [ -n "$better" ] && printf 'passes: %s' "$better"
+    [ -n "$better" ] && printf 'better: %s' "$better"
     true
 }
 
