@@ -12,7 +12,7 @@
 use embedded_hal::delay::DelayNs;
 use embedded_hal::i2c::I2c;
 
-use super::Error;
+use super::{Error, SetResetPair};
 
 /// The part's fixed I2C address.
 pub const ADDRESS: u8 = 0x30;
@@ -138,7 +138,7 @@ impl<I2C: I2c, D: DelayNs> Mmc5983ma<I2C, D> {
     /// SET, measure, RESET, measure: `(set, reset)` in counts relative to the
     /// null, for the core's set/reset maths (`offset = (set + reset) / 2`,
     /// `field = (set - reset) / 2`). Divide by 16384 for gauss.
-    pub fn measure_set_reset(&mut self) -> Result<([f64; 3], [f64; 3]), Error<I2C::Error>> {
+    pub fn measure_set_reset(&mut self) -> Result<SetResetPair, Error<I2C::Error>> {
         self.set()?;
         let set = self.measure_counts()?;
         self.reset()?;

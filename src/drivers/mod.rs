@@ -91,5 +91,8 @@ pub(crate) fn le_i16(lsb: u8, msb: u8) -> i16 {
     i16::from_le_bytes([lsb, msb])
 }
 
+/// Readings per axis in the SET state and in the RESET state, `(set, reset)`.
+pub type SetResetPair = ([f64; 3], [f64; 3]);
+
 /// Microtesla per gauss.
 pub const UT_PER_GAUSS: f64 = 100.0;

@@ -19,7 +19,7 @@ use embedded_hal::spi::SpiDevice;
 use super::ads1x15::{Ads1x15, Mux};
 use super::mcp320x::{Input, Mcp320x};
 use super::strap::{BridgeState, Strap, TD_MIN_US};
-use super::Error;
+use super::{Error, SetResetPair};
 
 /// The datasheet's longest set-to-reset interval Tc, microseconds.
 pub const TC_MAX_US: u64 = 50_000;
@@ -191,7 +191,7 @@ impl<A: BridgeAdc, P: OutputPin, D: DelayNs> BridgeSequence<A, P, D> {
 
     /// SET, convert X Y Z, RESET, convert X Y Z: `(Vset, Vreset)` per axis,
     /// volts.
-    pub fn full_cycle(&mut self) -> CycleResult<([f64; 3], [f64; 3]), A, P> {
+    pub fn full_cycle(&mut self) -> CycleResult<SetResetPair, A, P> {
         self.strap.pulse_set().map_err(CycleError::Strap)?;
         let set = self.convert_all(BridgeState::Set)?;
         self.strap.pulse_reset().map_err(CycleError::Strap)?;

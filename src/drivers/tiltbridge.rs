@@ -226,7 +226,7 @@ fn parse_jewell_xdr(line: &str) -> Result<JewellReading, LineError> {
         return Err(LineError::Garbage("not a YXXDR sentence".into()));
     }
     let rest: Vec<&str> = fields.collect();
-    if rest.is_empty() || rest.len() % 4 != 0 {
+    if rest.is_empty() || !rest.len().is_multiple_of(4) {
         return Err(LineError::Garbage(format!(
             "XDR needs groups of 4 fields, got {}",
             rest.len()

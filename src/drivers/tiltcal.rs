@@ -307,10 +307,11 @@ pub struct InclinometerCal {
     pub map: AxisMap,
 }
 
-/// Passes of the cross-axis correction: each axis's correction depends on the
-/// other's corrected angle; the factor is flat near zero, so this converges to
-/// well under 1e-9 degree in three passes inside +-60 degrees.
-const CROSS_AXIS_PASSES: usize = 3;
+/// Cross-axis correction: each axis's correction depends on the other's
+/// corrected angle, so it is iterated to a fixed point (the factor is flat near
+/// zero: a few passes reach 1e-12 degree inside the sensors' ranges).
+const CROSS_AXIS_MAX_PASSES: usize = 50;
+const CROSS_AXIS_TOLERANCE_DEG: f64 = 1e-12;
 
 impl InclinometerCal {
     /// Check both axes.
@@ -336,11 +337,15 @@ impl InclinometerCal {
         let y0 = self.y.curve.angle_deg('Y', y_counts)?;
         let (mut x, mut y) = (x0, y0);
         if self.x.cross_axis_beta0_deg.is_some() || self.y.cross_axis_beta0_deg.is_some() {
-            for _ in 0..CROSS_AXIS_PASSES {
+            for _ in 0..CROSS_AXIS_MAX_PASSES {
                 let xn = x0 * self.x.cross_axis_factor(y);
                 let yn = y0 * self.y.cross_axis_factor(x);
+                let change = (xn - x).abs().max((yn - y).abs());
                 x = xn;
                 y = yn;
+                if change < CROSS_AXIS_TOLERANCE_DEG {
+                    break;
+                }
             }
         }
         self.from_sensor_angles(x, y)
