@@ -153,7 +153,10 @@ fn ads1115_bus_errors_become_comm_errors() {
         adc.read_single(Mux::Ain0Gnd),
         Err(Error::Comm(ErrorKind::Other))
     );
-    assert_eq!(adc.read_volts(Mux::Ain0Gnd), Err(Error::Comm(ErrorKind::Bus)));
+    assert_eq!(
+        adc.read_volts(Mux::Ain0Gnd),
+        Err(Error::Comm(ErrorKind::Bus))
+    );
     i2c.done();
     delay.done();
 }
@@ -234,7 +237,10 @@ fn mcp3208_frames_for_single_ended_and_differential_inputs() {
     let mut adc = Mcp320x::new(spi.clone(), Chip::Mcp3208, 3.3);
     assert_eq!(adc.read_counts(Input::SingleEnded(5)), Ok(0xABC));
     assert_eq!(adc.read_counts(Input::SingleEnded(0)), Ok(0));
-    assert_eq!(adc.read_volts(Input::SingleEnded(7)), Ok(4095.0 * 3.3 / 4096.0));
+    assert_eq!(
+        adc.read_volts(Input::SingleEnded(7)),
+        Ok(4095.0 * 3.3 / 4096.0)
+    );
     // 2048 counts is half the reference.
     assert_eq!(adc.read_volts(Input::Differential(2)), Ok(1.65));
     spi.done();

@@ -91,8 +91,12 @@ fn mmc5983ma_set_reset_measurement_removes_the_offset_in_the_core_maths() {
     let null = 131_072i64;
     let field = [16_384i64, -8_192, 4_096];
     let offset = [100i64, -37, 5];
-    let set: Vec<u32> = (0..3).map(|i| (null + offset[i] + field[i]) as u32).collect();
-    let reset: Vec<u32> = (0..3).map(|i| (null + offset[i] - field[i]) as u32).collect();
+    let set: Vec<u32> = (0..3)
+        .map(|i| (null + offset[i] + field[i]) as u32)
+        .collect();
+    let reset: Vec<u32> = (0..3)
+        .map(|i| (null + offset[i] - field[i]) as u32)
+        .collect();
     let mut script = vec![I::write(MMC, vec![MMC_CTRL0, MMC_SET])];
     script.extend(mmc_measure(mmc_regs(set[0], set[1], set[2])));
     script.push(I::write(MMC, vec![MMC_CTRL0, MMC_RESET]));
@@ -377,5 +381,96 @@ fn mpu6050_init_and_read_g() {
     let mut acc = Mpu6050::new(i2c.clone(), mpu6050::Address::Ad0Low, mpu6050::Range::G4);
     acc.init().unwrap();
     assert_eq!(acc.read_g(), Ok([0.5, -1.0, 0.0]));
+    i2c.done();
+}
+
+// ---- real recordings (HMC5883L and MPU-6050 on one board), read in place ----
+
+/// Rows of a recording in `../shared/data/mag/`, or `None` if the folder is
+/// absent.
+fn recording(name: &str) -> Option<Vec<[f64; 3]>> {
+    let path = format!("{}/../shared/data/mag/{name}", env!("CARGO_MANIFEST_DIR"));
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        println!("skipping: ../shared/data not found");
+        return None;
+    };
+    let rows = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|f| f.parse().unwrap()).collect();
+            [v[1], v[2], v[3]]
+        })
+        .collect();
+    Some(rows)
+}
+
+fn mpu_rows_through_driver(rows: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    // The recording is in g = counts / 4096: the +-8 g range. Each row is
+    // turned back into the part's big-endian registers and read by the driver.
+    let mut script = Vec::new();
+    for r in rows {
+        let mut regs = Vec::new();
+        for g in r {
+            regs.extend_from_slice(&((g * 4096.0).round() as i16).to_be_bytes());
+        }
+        script.push(I::write_read(0x68, vec![0x3B], regs));
+    }
+    let mut i2c = I2cMock::new(&script);
+    let mut acc = Mpu6050::new(i2c.clone(), mpu6050::Address::Ad0Low, mpu6050::Range::G8);
+    let out = rows.iter().map(|_| acc.read_g().unwrap()).collect();
+    i2c.done();
+    out
+}
+
+#[test]
+fn real_stationary_accelerometer_passes_the_gravity_check_and_a_sliding_one_does_not() {
+    let (Some(still), Some(sliding)) = (
+        recording("unmoved-with-x-pointing-forward-accel.csv"),
+        recording("pan-along-x-pointing-forward-accel.csv"),
+    ) else {
+        return;
+    };
+    let still_g = mpu_rows_through_driver(&still[..3000]);
+    for (row, g) in still[..3000].iter().zip(&still_g) {
+        // The file holds counts / 4096 rounded to 6 decimals.
+        assert!(row.iter().zip(g).all(|(a, b)| (a - b).abs() < 1e-6));
+    }
+    // Level and still: every row within 0.06 g of 1 g (this recording's
+    // scale reads about 1.035 g at rest).
+    assert!(still_g.iter().all(|g| gravity_check(*g, 0.06).is_ok()));
+    // Slid back and forth along X: the accelerations show as |g| off 1 g.
+    let sliding_g = mpu_rows_through_driver(&sliding);
+    let refused = sliding_g
+        .iter()
+        .filter(|g| gravity_check(**g, 0.1).is_err())
+        .count();
+    assert_eq!(refused, 130, "rows of 2826 beyond 0.1 g");
+}
+
+#[test]
+fn real_hmc5883l_rows_round_trip_through_the_driver_in_microtesla() {
+    let Some(rows) = recording("unmoved-with-x-pointing-forward-mag.csv") else {
+        return;
+    };
+    // The file holds gauss = counts / 1090 (gain 1.3 G).
+    let mut script = hmc_init_script(0x20);
+    for r in &rows[..500] {
+        let c = r.map(|g| (g * 1090.0).round() as i16);
+        let mut data = Vec::new();
+        for v in [c[0], c[2], c[1]] {
+            data.extend_from_slice(&v.to_be_bytes());
+        }
+        script.extend(hmc_measure_script(data.try_into().unwrap()));
+    }
+    let mut i2c = I2cMock::new(&script);
+    let mut mag = Hmc5883l::new(i2c.clone(), NoopDelay::new(), Gain::G1_3);
+    mag.init().unwrap();
+    for r in &rows[..500] {
+        let ut = mag.measure_ut().unwrap();
+        for (u, g) in ut.iter().zip(r) {
+            assert!((u - g * 100.0).abs() < 1e-4, "{u} uT vs {g} G");
+        }
+    }
     i2c.done();
 }

@@ -187,7 +187,8 @@ fn a_failing_line_is_a_comm_error_and_the_state_becomes_unknown() {
         P::set(State::High),
         P::set(State::Low).with_error(err.clone()),
     ]);
-    let mut strap = Strap::capacitor_coupled(pin.clone(), Edge::Rising, Level::Low, NoopDelay::new());
+    let mut strap =
+        Strap::capacitor_coupled(pin.clone(), Edge::Rising, Level::Low, NoopDelay::new());
     strap.pulse_set().unwrap();
     assert_eq!(strap.pulse_reset(), Err(Error::Comm(err)));
     assert_eq!(strap.state(), BridgeState::Unknown);
@@ -258,8 +259,12 @@ fn full_cycle_on_ads1115_interleaves_strap_edges_waits_and_conversions() {
     let (vset, vreset) = seq.full_cycle().unwrap();
     assert_eq!(vset, set.map(|c| f64::from(c) * LSB_V));
     assert_eq!(vreset, reset.map(|c| f64::from(c) * LSB_V));
-    let offset: Vec<f64> = (0..3).map(|i| (vset[i] + vreset[i]) / 2.0 / LSB_V).collect();
-    let field: Vec<f64> = (0..3).map(|i| (vset[i] - vreset[i]) / 2.0 / LSB_V).collect();
+    let offset: Vec<f64> = (0..3)
+        .map(|i| (vset[i] + vreset[i]) / 2.0 / LSB_V)
+        .collect();
+    let field: Vec<f64> = (0..3)
+        .map(|i| (vset[i] - vreset[i]) / 2.0 / LSB_V)
+        .collect();
     for (got, want) in offset.iter().zip([200.0, 100.0, 1000.0]) {
         assert!((got - want).abs() < 1e-9, "offset {got} != {want}");
     }
@@ -363,7 +368,10 @@ fn reset_only_from_an_unknown_state_pulses_reset_first() {
     let mut b = PinMock::new(&[P::set(State::High), P::set(State::Low)]);
     let mut seq = BridgeSequence::new(scripted(&log, &[0.1, 0.2, 0.3]), h_bridge(&log, &a, &b));
     assert_eq!(seq.reset_only().unwrap(), [0.1, 0.2, 0.3]);
-    assert_eq!(events(&log)[..4], ["b high", "strap wait 2 us", "b low", "strap wait 50 us"]);
+    assert_eq!(
+        events(&log)[..4],
+        ["b high", "strap wait 2 us", "b low", "strap wait 50 us"]
+    );
     a.done();
     b.done();
 }
@@ -391,9 +399,15 @@ fn an_adc_failure_names_the_axis_and_the_strap_state() {
     let mut a = PinMock::new(&[P::set(State::High), P::set(State::Low)]);
     let mut b = PinMock::new(&[P::set(State::High), P::set(State::Low)]);
     let adc = ScriptedAdc {
-        volts: [Ok(1.0), Ok(2.0), Ok(3.0), Ok(-1.0), Err("bus NACK".to_string())]
-            .into_iter()
-            .collect(),
+        volts: [
+            Ok(1.0),
+            Ok(2.0),
+            Ok(3.0),
+            Ok(-1.0),
+            Err("bus NACK".to_string()),
+        ]
+        .into_iter()
+        .collect(),
         log: log.clone(),
     };
     let mut seq = BridgeSequence::new(adc, h_bridge(&log, &a, &b));
@@ -474,7 +488,12 @@ fn sequence_timing_comes_from_the_driver_data_rate() {
     );
     let bridge = AdsBridge::new(adc, [Mux::Ain0Gnd, Mux::Ain1Gnd, Mux::Ain2Gnd]);
     assert_eq!(bridge.conversion_time_us(), 1163);
-    let strap = Strap::capacitor_coupled(PinMock::new(&[]), Edge::Rising, Level::Low, NoopDelay::new());
+    let strap = Strap::capacitor_coupled(
+        PinMock::new(&[]),
+        Edge::Rising,
+        Level::Low,
+        NoopDelay::new(),
+    );
     let seq = BridgeSequence::new(bridge, strap);
     let t = seq.timing(0);
     assert_eq!(t.set_to_reset_us, 50 + 3 * 1163);

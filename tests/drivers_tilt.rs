@@ -27,7 +27,11 @@ fn jewell_xdr_in_degrees() {
 fn jewell_real_line_with_mixed_units() {
     let r = parse_jewell(JEWELL_REAL).unwrap();
     // -64.437 microradians = -0.0036919681 degrees.
-    assert!((r.y_deg - -0.003_691_968_144_484_486).abs() < 1e-15, "{}", r.y_deg);
+    assert!(
+        (r.y_deg - -0.003_691_968_144_484_486).abs() < 1e-15,
+        "{}",
+        r.y_deg
+    );
     assert_eq!(r.x_deg, 54.454);
     assert_eq!(r.temperature_c, Some(17.09));
     assert_eq!(r.serial.as_deref(), Some("N1052"));
@@ -51,7 +55,10 @@ fn jewell_bad_or_missing_checksum_is_refused() {
     ));
     let none = JEWELL_DOC.trim_end_matches("*57");
     assert_eq!(parse_jewell(none), Err(LineError::MissingChecksum));
-    assert_eq!(xor_checksum("YXXDR,A,-00.920,D,N,A,-00.210,D,E,C,030.045,C,T-N1212"), 0x57);
+    assert_eq!(
+        xor_checksum("YXXDR,A,-00.920,D,N,A,-00.210,D,E,C,030.045,C,T-N1212"),
+        0x57
+    );
 }
 
 #[test]
@@ -62,9 +69,18 @@ fn jewell_plain_so_format() {
     assert_eq!(r.serial.as_deref(), Some("N1212"));
     let r = parse_jewell("$-0.1,0.2").unwrap();
     assert_eq!((r.x_deg, r.y_deg, r.temperature_c), (-0.1, 0.2, None));
-    assert!(matches!(parse_jewell("$abc,1,2,3"), Err(LineError::Garbage(_))));
-    assert!(matches!(parse_jewell("1.0,2.0"), Err(LineError::Garbage(_))));
-    assert!(matches!(parse_jewell("$1,2,3,4,5"), Err(LineError::Garbage(_))));
+    assert!(matches!(
+        parse_jewell("$abc,1,2,3"),
+        Err(LineError::Garbage(_))
+    ));
+    assert!(matches!(
+        parse_jewell("1.0,2.0"),
+        Err(LineError::Garbage(_))
+    ));
+    assert!(matches!(
+        parse_jewell("$1,2,3,4,5"),
+        Err(LineError::Garbage(_))
+    ));
 }
 
 #[test]
@@ -90,7 +106,10 @@ fn generic_line_with_checksum() {
     let cfg = tlt_config(true);
     // XOR of "TLT,33234,26055,21.5" is 0x79.
     let r = parse_generic("$TLT,33234,26055,21.5*79", &cfg).unwrap();
-    assert_eq!((r.x_counts, r.y_counts, r.temperature_c), (33234.0, 26055.0, Some(21.5)));
+    assert_eq!(
+        (r.x_counts, r.y_counts, r.temperature_c),
+        (33234.0, 26055.0, Some(21.5))
+    );
     assert!(matches!(
         parse_generic("$TLT,33234,26055,21.5*78", &cfg),
         Err(LineError::BadChecksum {
@@ -124,9 +143,18 @@ fn generic_line_other_separator_no_checksum_no_temperature() {
         checksum: false,
     };
     let r = parse_generic("-12;junk;4095.5", &cfg).unwrap();
-    assert_eq!((r.x_counts, r.y_counts, r.temperature_c), (4095.5, -12.0, None));
-    assert!(matches!(parse_generic("1;2", &cfg), Err(LineError::Garbage(_))));
-    assert!(matches!(parse_generic("1;2;inf", &cfg), Err(LineError::Garbage(_))));
+    assert_eq!(
+        (r.x_counts, r.y_counts, r.temperature_c),
+        (4095.5, -12.0, None)
+    );
+    assert!(matches!(
+        parse_generic("1;2", &cfg),
+        Err(LineError::Garbage(_))
+    ));
+    assert!(matches!(
+        parse_generic("1;2;inf", &cfg),
+        Err(LineError::Garbage(_))
+    ));
 }
 
 #[test]
@@ -135,13 +163,18 @@ fn generic_config_from_toml_rejects_unknown_keys() {
         toml::from_str("separator = ';'\nx_field = 1\ny_field = 2\nchecksum = true\n").unwrap();
     assert_eq!(cfg.separator, ';');
     assert_eq!(cfg.temperature_field, None);
-    assert!(toml::from_str::<GenericLineConfig>("x_field = 1\ny_field = 2\nz_field = 3\n").is_err());
+    assert!(
+        toml::from_str::<GenericLineConfig>("x_field = 1\ny_field = 2\nz_field = 3\n").is_err()
+    );
 }
 
 #[test]
 fn verify_checksum_leaves_lines_without_one_alone_when_optional() {
     assert_eq!(verify_checksum("$A,1", false), Ok("A,1"));
-    assert_eq!(verify_checksum("$A,1*XY", false), Err(LineError::MissingChecksum));
+    assert_eq!(
+        verify_checksum("$A,1*XY", false),
+        Err(LineError::MissingChecksum)
+    );
 }
 
 #[test]
@@ -232,7 +265,10 @@ fn decoder_generic_protocol_gives_counts() {
         )]
     );
     assert!(d.push(b"$TLT,1,2,3*00\n").is_empty());
-    assert!(matches!(d.last_error(), Some(LineError::BadChecksum { .. })));
+    assert!(matches!(
+        d.last_error(),
+        Some(LineError::BadChecksum { .. })
+    ));
 }
 
 // ---- calibration ----
@@ -311,7 +347,10 @@ fn polynomial_curve() {
     curve.validate().unwrap();
     // x = 1000: 0.1 + 1000/358.1 + 1e-9 * 1e9.
     let a = curve.angle_deg('X', 34234.0).unwrap();
-    assert!((a - (0.1 + 2.792_516_056_967_327 + 1.0)).abs() < 1e-12, "{a}");
+    assert!(
+        (a - (0.1 + 2.792_516_056_967_327 + 1.0)).abs() < 1e-12,
+        "{a}"
+    );
     assert!(Curve::Polynomial {
         zero_counts: 0.0,
         coeffs: vec![1.0]
