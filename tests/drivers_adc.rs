@@ -290,3 +290,74 @@ fn mcp320x_bus_error_becomes_comm_error() {
         Err(Error::Comm(spi::ErrorKind::Overrun))
     );
 }
+
+#[test]
+fn mcp_bridge_converts_each_axis_from_its_channel() {
+    use compassd::drivers::sequence::{BridgeAdc, McpBridge};
+    let mut script = Vec::new();
+    // Axis 1 is CH6 single-ended: 0x04 | 0x02 | 1 = 0x07, (6 & 3) << 6 = 0x80.
+    script.extend(mcp_transfer([0x07, 0x80, 0x00], [0x00, 0x04, 0x00]));
+    let spi = SpiMock::new(&script);
+    let adc = Mcp320x::new(spi, Chip::Mcp3208, 4.096);
+    let axes = [
+        Input::SingleEnded(5),
+        Input::SingleEnded(6),
+        Input::Differential(0),
+    ];
+    let mut bridge = McpBridge::new(adc, axes, 24).unwrap();
+    // 1024 counts of 1 mV.
+    assert_eq!(bridge.convert_axis(1), Ok(1.024));
+    assert_eq!(bridge.conversion_time_us(), 24);
+    assert!(bridge.convert_axis(3).is_err());
+    bridge.destroy().destroy().done();
+    // An MCP3204 has no CH5: refused when the bridge is built.
+    let mut idle = SpiMock::<u8>::new(&[]);
+    let adc = Mcp320x::new(idle.clone(), Chip::Mcp3204, 4.096);
+    assert!(matches!(
+        McpBridge::new(adc, axes, 24),
+        Err(Error::InvalidInput { value: 5, .. })
+    ));
+    idle.done();
+}
+
+fn err<T, E>(r: Result<T, E>) -> E {
+    match r {
+        Err(e) => e,
+        Ok(_) => panic!("expected an error"),
+    }
+}
+
+#[test]
+fn linux_openers_name_the_device_path() {
+    use compassd::drivers::linux::{open_i2c, open_output_line, open_spi};
+    use compassd::drivers::strap::Level;
+    let missing = err(open_i2c("/dev/no-such-i2c-bus"));
+    assert!(missing.is_missing());
+    assert_eq!(
+        missing.to_string(),
+        "/dev/no-such-i2c-bus: no such device (is the bus enabled and the driver loaded?)"
+    );
+    assert!(err(open_spi("/dev/no-such-spidev", 1_000_000)).is_missing());
+    assert!(err(open_output_line("/dev/no-such-gpiochip", 17, Level::Low)).is_missing());
+    // A file that is not a device: present, but the ioctls fail.
+    let dir = tempfile::tempdir().unwrap();
+    let fake = dir.path().join("not-a-device");
+    std::fs::write(&fake, b"").unwrap();
+    let shown = fake.display().to_string();
+    let e = err(open_i2c(&fake));
+    assert!(!e.is_missing());
+    assert!(
+        e.to_string().starts_with(&format!("I2C bus {shown}: ")),
+        "{e}"
+    );
+    let e = err(open_spi(&fake, 1_000_000));
+    assert!(
+        e.to_string().starts_with(&format!("SPI device {shown}: ")),
+        "{e}"
+    );
+    let e = err(open_output_line(&fake, 4, Level::High));
+    assert!(
+        e.to_string().starts_with(&format!("GPIO {shown} line 4: ")),
+        "{e}"
+    );
+}

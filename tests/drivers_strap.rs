@@ -506,3 +506,25 @@ fn sequence_timing_comes_from_the_driver_data_rate() {
         pin.done();
     }
 }
+
+#[test]
+fn h_bridge_retries_returning_a_line_to_idle_once() {
+    let err = MockError::Io(io::ErrorKind::Interrupted);
+    let mut a = PinMock::new(&[
+        P::set(State::High),
+        P::set(State::Low).with_error(err.clone()),
+        P::set(State::Low),
+        // Second pulse: both attempts fail.
+        P::set(State::High),
+        P::set(State::Low).with_error(err.clone()),
+        P::set(State::Low).with_error(err.clone()),
+    ]);
+    let mut b = PinMock::new(&[]);
+    let mut strap = Strap::h_bridge(a.clone(), b.clone(), 2, NoopDelay::new());
+    assert_eq!(strap.pulse_set(), Ok(()));
+    assert_eq!(strap.state(), BridgeState::Set);
+    assert_eq!(strap.pulse_set(), Err(Error::Comm(err)));
+    assert_eq!(strap.state(), BridgeState::Unknown);
+    a.done();
+    b.done();
+}

@@ -42,6 +42,9 @@ const DEVICE: &str = "MMC5983MA";
 pub const NULL_COUNTS: f64 = 131_072.0;
 /// Sensitivity, counts per gauss.
 pub const COUNTS_PER_GAUSS: f64 = 16_384.0;
+/// Sensitivity, counts per microtesla (the core's `sensitivity_per_ut` for
+/// this part's set/reset samples).
+pub const COUNTS_PER_UT: f64 = COUNTS_PER_GAUSS / super::UT_PER_GAUSS;
 
 /// Assemble the three 18-bit outputs from registers 0x00-0x06 (`raw[0]` is
 /// register 0x00): bits 17:2 in the MSB/LSB pair, bits 1:0 in register 0x06

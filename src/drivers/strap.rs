@@ -2,8 +2,9 @@
 //!
 //! Owns the line changes that make a SET or RESET pulse, the settle time after
 //! each (pulse-to-read Td > 20 us), and which state the bridge was last put
-//! in. Must never leave an H-bridge line active after a pulse, nor claim a
-//! state it has not driven (a failed line change makes the state `Unknown`).
+//! in. Must never leave an H-bridge line active after a pulse (a failed return
+//! to idle is retried once, then reported), nor claim a state it has not
+//! driven (a failed line change makes the state `Unknown`).
 //!
 //! Two circuits:
 //! - `CapacitorCoupled`: the HMC1021/22 datasheet circuit (N/P FET pair and a
@@ -210,7 +211,11 @@ impl<P: OutputPin, D: DelayNs> Strap<P, D> {
                 let line = if target == BridgeState::Set { a } else { b };
                 line.set_high().map_err(Error::Comm)?;
                 self.delay.delay_us(*pulse_us);
-                line.set_low().map_err(Error::Comm)?;
+                // A line left high drives the strap continuously: try twice
+                // to bring it back to idle before reporting the failure.
+                if line.set_low().is_err() {
+                    line.set_low().map_err(Error::Comm)?;
+                }
                 self.delay.delay_us(settle_us);
                 Ok(())
             }

@@ -294,6 +294,15 @@ pub struct InclinometerAngles {
     pub side_deg: f64,
 }
 
+impl From<InclinometerAngles> for crate::core::sample::TiltSample {
+    fn from(a: InclinometerAngles) -> Self {
+        crate::core::sample::TiltSample::Inclinometer {
+            forward_deg: a.forward_deg,
+            side_deg: a.side_deg,
+        }
+    }
+}
+
 /// A dual-axis inclinometer's calibration.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
