@@ -336,6 +336,12 @@ fn table_interpolates_piecewise_and_refuses_outside_it() {
     }
     .validate()
     .is_err());
+    // A one-point table (unvalidated) gives an error, not a panic.
+    let one = Curve::Table {
+        points: vec![[10.0, 1.0]],
+    };
+    assert!(one.validate().is_err());
+    assert!(one.angle_deg('X', 10.0).is_err());
 }
 
 #[test]

@@ -170,7 +170,7 @@ impl Curve {
             } => Ok((counts - zero_counts) / counts_per_deg),
             Curve::Table { points } => {
                 let (first, last) = match (points.first(), points.last()) {
-                    (Some(f), Some(l)) => (*f, *l),
+                    (Some(f), Some(l)) if points.len() >= 2 => (*f, *l),
                     _ => {
                         return Err(TiltCalError::OutsideTable {
                             axis,
