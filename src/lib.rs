@@ -15,6 +15,7 @@ pub mod drivers;
 pub mod geomag;
 pub mod linein;
 pub mod gps;
+pub mod hardware;
 pub mod nmea;
 pub mod protocol;
 pub mod recording;

@@ -1,0 +1,1 @@
+//! hardware (in progress)
