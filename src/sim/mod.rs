@@ -1,1 +1,435 @@
-//! sim (in progress)
+//! The physical simulator: a vehicle moving through Earth's field in a
+//! seaway, carrying a magnetoresistive bridge behind an amplifier and an
+//! ADC, and an electrolytic tilt sensor behind a counting bridge. It emits
+//! what hardware emits (ADC counts for the set and reset states, tilt-bridge
+//! counts) so that the same acquisition and core path runs as on hardware,
+//! plus the truth for each magnetometer sample.
+//!
+//! Deterministic: every random process draws from generators seeded by
+//! `sim.seed`, and time only ever comes in as a parameter. It must never
+//! read a clock, sleep or do I/O; the acquisition thread paces it. Earth's
+//! field is an input (the daemon evaluates the World Magnetic Model).
+
+pub mod accuracy;
+pub mod bridge;
+pub mod config;
+pub mod motion;
+pub mod tilt;
+
+use nalgebra::{Matrix3, Vector3};
+use rand::rngs::SmallRng;
+use rand::SeedableRng;
+
+use crate::acquisition::{DeviceStatus, SensorEvent, SensorSource, SourceError, Truth};
+use crate::core::frame::Mounting;
+use crate::core::heading::wrap360;
+use crate::core::sample::{MagSample, MotionAid, StrapState, TiltSample};
+
+pub use accuracy::{
+    accuracy_table, accuracy_table_for, heading_error_stats, matching_compass_config, ErrorStats,
+    DEFAULT_FIELD_NED_UT,
+};
+pub use bridge::{Adc, Bridge, UT_PER_GAUSS};
+pub use config::{
+    AdcConfig, BridgeConfig, Leg, MagnetConfig, PlatformConfig, SeawayConfig, SimConfig, SimErrors,
+    TemperatureConfig, TiltSensorConfig, MPS_PER_KNOT,
+};
+pub use motion::{inclinometer_angles, Kinematics, Motion};
+pub use tilt::{tilt_counts_to_deg, SimTiltCounts, TiltScale, TiltSensor};
+
+/// Why a simulator could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("{key}: {message}")]
+    Invalid { key: String, message: String },
+    #[error("sim: {0}")]
+    Parse(String),
+}
+
+/// ADC counts of one full set/reset cycle, per sensor axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimMagCounts {
+    pub set: [i32; 3],
+    pub reset: [i32; 3],
+}
+
+/// What one magnetometer cycle produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimMag {
+    /// SET, convert X Y Z, RESET, convert X Y Z.
+    SetReset(SimMagCounts),
+    /// One conversion in the persisting strap state.
+    Single { state: StrapState, counts: [i32; 3] },
+}
+
+impl SimMag {
+    /// Volts at the ADC input, as the hardware path computes them:
+    /// `volts = counts * lsb_v`.
+    pub fn to_sample(&self, lsb_v: f64) -> MagSample {
+        let v = |c: [i32; 3]| c.map(|x| x as f64 * lsb_v);
+        match *self {
+            SimMag::SetReset(c) => MagSample::SetReset {
+                set: v(c.set),
+                reset: v(c.reset),
+            },
+            SimMag::Single { state, counts } => MagSample::Single {
+                state,
+                value: v(counts),
+            },
+        }
+    }
+}
+
+/// Everything observable at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimSample {
+    pub t_s: f64,
+    pub tilt: SimTiltCounts,
+    pub mag: SimMag,
+    pub truth: Truth,
+}
+
+/// Seeds of the independent random streams, so that switching one error
+/// source off leaves the others' draws unchanged.
+const STREAM_NOISE: u64 = 0x6e6f_6973_6500_0001;
+const STREAM_REPEAT: u64 = 0x7265_7065_6174_0002;
+
+/// The simulator.
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    cfg: SimConfig,
+    earth_ned_ut: Vector3<f64>,
+    declination_deg: f64,
+    motion: Motion,
+    mounting: Mounting,
+    soft_iron: Matrix3<f64>,
+    hard_iron_ut: Vector3<f64>,
+    bridge: Bridge,
+    tilt: TiltSensor,
+    lever_m: Vector3<f64>,
+    rng_noise: SmallRng,
+    rng_repeat: SmallRng,
+}
+
+/// The exact hard- and soft-iron correction for the configured platform,
+/// body frame: `offset_ut` = the hard iron, `matrix` (row-major) = the
+/// inverse of the soft iron, so that `matrix * (measured - offset)` is
+/// Earth's field.
+pub fn ideal_calibration(cfg: &SimConfig) -> Result<([f64; 3], [[f64; 3]; 3]), SimError> {
+    let s = Matrix3::from_fn(|i, j| cfg.platform.soft_iron[i][j]);
+    let inv = s.try_inverse().ok_or_else(|| SimError::Invalid {
+        key: "sim.platform.soft_iron".into(),
+        message: "is singular (no correction can invert it)".into(),
+    })?;
+    Ok((
+        cfg.platform.hard_iron_ut,
+        std::array::from_fn(|i| std::array::from_fn(|j| inv[(i, j)])),
+    ))
+}
+
+impl Simulator {
+    /// Builds a simulator from a configuration and Earth's field in NED
+    /// (true north, east, down), microtesla. `sim.field_ned_ut`, when set,
+    /// replaces `earth_ned_ut`.
+    pub fn new(cfg: &SimConfig, earth_ned_ut: [f64; 3]) -> Result<Self, SimError> {
+        cfg.validate()?;
+        let earth = cfg.field_ned_ut.unwrap_or(earth_ned_ut);
+        if !earth.iter().all(|v| v.is_finite()) || earth[0].hypot(earth[1]) <= 0.0 {
+            return Err(SimError::Invalid {
+                key: "earth field".into(),
+                message: format!(
+                    "{earth:?} uT has no usable horizontal component: heading is undefined"
+                ),
+            });
+        }
+        let mounting = cfg.mounting()?;
+        let e = cfg.errors;
+        Ok(Simulator {
+            earth_ned_ut: Vector3::from(earth),
+            declination_deg: earth[1].atan2(earth[0]).to_degrees(),
+            motion: Motion::new(cfg),
+            mounting,
+            soft_iron: Matrix3::from_fn(|i, j| cfg.platform.soft_iron[i][j]),
+            hard_iron_ut: Vector3::from(cfg.platform.hard_iron_ut),
+            bridge: Bridge::new(&cfg.bridge, &cfg.adc, e),
+            tilt: TiltSensor::new(&cfg.tilt, e.tilt_sensor, e.tilt_lag),
+            lever_m: Vector3::from(cfg.tilt.lever_arm_m),
+            rng_noise: SmallRng::seed_from_u64(cfg.seed ^ STREAM_NOISE),
+            rng_repeat: SmallRng::seed_from_u64(cfg.seed ^ STREAM_REPEAT),
+            cfg: cfg.clone(),
+        })
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// Earth's field in use, NED microtesla.
+    pub fn earth_ned_ut(&self) -> [f64; 3] {
+        self.earth_ned_ut.into()
+    }
+
+    /// Declination of the field in use, degrees east positive.
+    pub fn declination_deg(&self) -> f64 {
+        self.declination_deg
+    }
+
+    /// Dip of the field in use, degrees (+ down).
+    pub fn dip_deg(&self) -> f64 {
+        let e = self.earth_ned_ut;
+        e.z.atan2(e.x.hypot(e.y)).to_degrees()
+    }
+
+    /// Volts per ADC count: `volts = counts * counts_to_volts()`.
+    pub fn counts_to_volts(&self) -> f64 {
+        self.bridge.adc().lsb_v
+    }
+
+    /// Nominal bridge sensitivity per sensor axis, volts at the ADC input
+    /// per microtesla (the core's `sensitivity_per_ut` for volt samples).
+    pub fn sensitivity_v_per_ut(&self) -> [f64; 3] {
+        self.bridge.sensitivity_v_per_ut()
+    }
+
+    /// The tilt bridge's linear counts-to-angle scale.
+    pub fn tilt_scale(&self) -> TiltScale {
+        TiltScale::from_config(&self.cfg.tilt)
+    }
+
+    /// The magnetometer's mounting (sensor to body).
+    pub fn mounting(&self) -> Mounting {
+        self.mounting
+    }
+
+    /// The vehicle's motion.
+    pub fn motion(&self) -> &Motion {
+        &self.motion
+    }
+
+    /// Sensor temperature at `t_s`, degC.
+    pub fn temperature_c(&self, t_s: f64) -> f64 {
+        let c = &self.cfg.temperature;
+        c.start_c
+            + c.ramp_c_per_min * t_s / 60.0
+            + c.sine_amplitude_c * (std::f64::consts::TAU * t_s / c.sine_period_s).sin()
+    }
+
+    /// The true attitude at `t_s`.
+    pub fn truth_at(&self, t_s: f64) -> Truth {
+        let k = self.motion.at(t_s);
+        let heading = wrap360(k.heading_deg);
+        Truth {
+            heading_deg: heading,
+            mheading_deg: wrap360(heading - self.declination_deg),
+            pitch_deg: k.pitch_rad.to_degrees(),
+            roll_deg: k.roll_rad.to_degrees(),
+        }
+    }
+
+    /// The field at the magnetometer, body frame, microtesla: the platform's
+    /// iron acting on Earth's field, plus the magnet while it is there.
+    pub fn field_body_ut(&self, t_s: f64) -> Vector3<f64> {
+        let k = self.motion.at(t_s);
+        let earth_body = k.body_to_ned().inverse() * self.earth_ned_ut;
+        let mut b = self.soft_iron * earth_body + self.hard_iron_ut;
+        if let Some(m) = &self.cfg.platform.magnet {
+            if t_s >= m.start_s && t_s < m.start_s + m.duration_s {
+                b += Vector3::from(m.field_ut);
+            }
+        }
+        b
+    }
+
+    /// The same field in the sensor's own frame, microtesla.
+    pub fn field_sensor_ut(&self, t_s: f64) -> [f64; 3] {
+        (self.mounting.matrix().transpose() * self.field_body_ut(t_s)).into()
+    }
+
+    /// Speed and course over ground at `t_s` (no current, no leeway).
+    pub fn motion_at(&self, t_s: f64) -> MotionAid {
+        let k = self.motion.at(t_s);
+        MotionAid {
+            sog_mps: k.speed_mps,
+            cog_deg: Some(wrap360(k.heading_deg)),
+        }
+    }
+
+    /// The true inclinometer axis angles (forward, side) at `t_s`, degrees,
+    /// from the specific force the tilt sensor feels.
+    pub fn true_axis_angles_deg(&self, t_s: f64) -> [f64; 2] {
+        let f =
+            self.motion
+                .specific_force_body(t_s, &self.lever_m, self.cfg.errors.turn_acceleration);
+        let (fwd, side) = inclinometer_angles(&f);
+        [fwd.to_degrees(), side.to_degrees()]
+    }
+
+    /// Reads the tilt bridge at `t_s`. Readings must come in time order.
+    pub fn tilt_at(&mut self, t_s: f64) -> SimTiltCounts {
+        let motion = &self.motion;
+        let lever = self.lever_m;
+        let accel = self.cfg.errors.turn_acceleration;
+        let lagged = self.tilt.advance(t_s, |t| {
+            let (f, s) = inclinometer_angles(&motion.specific_force_body(t, &lever, accel));
+            [f.to_degrees(), s.to_degrees()]
+        });
+        self.tilt
+            .counts(self.tilt.indicated_deg(lagged), self.temperature_c(t_s))
+    }
+
+    /// Reads the magnetometer at `t_s`: a full SET/RESET cycle when
+    /// `refresh` is asked for, else one conversion in the persisting reset
+    /// state.
+    pub fn mag_at(&mut self, t_s: f64, refresh: bool) -> SimMag {
+        let h_g = self.field_sensor_ut(t_s).map(|b| b / UT_PER_GAUSS);
+        let dt_c = self.temperature_c(t_s) - self.cfg.temperature.reference_c;
+        if refresh {
+            self.bridge
+                .pulse(StrapState::Set, &h_g, &mut self.rng_repeat);
+            let set = self.bridge.read(&h_g, dt_c, &mut self.rng_noise);
+            self.bridge
+                .pulse(StrapState::Reset, &h_g, &mut self.rng_repeat);
+            let reset = self.bridge.read(&h_g, dt_c, &mut self.rng_noise);
+            SimMag::SetReset(SimMagCounts { set, reset })
+        } else {
+            let counts = self.bridge.read(&h_g, dt_c, &mut self.rng_noise);
+            SimMag::Single {
+                state: self.bridge.strap_state(),
+                counts,
+            }
+        }
+    }
+
+    /// Tilt, magnetometer and truth at one instant (tilt read first).
+    pub fn sample_at(&mut self, t_s: f64, refresh: bool) -> SimSample {
+        let tilt = self.tilt_at(t_s);
+        let mag = self.mag_at(t_s, refresh);
+        SimSample {
+            t_s,
+            tilt,
+            mag,
+            truth: self.truth_at(t_s),
+        }
+    }
+}
+
+/// Due times `k / rate_hz` in `(after, upto]` are those with `k` in
+/// `first..=last`; returns `(first, last)`, keeping at most `cap` of them.
+fn due_range(next_k: Option<i64>, upto_s: f64, rate_hz: f64, cap: i64) -> (i64, i64) {
+    // A tolerance for times built as start + k * dt in floating point.
+    let last = ((upto_s + 1e-9) * rate_hz).floor() as i64;
+    let first = next_k.unwrap_or(last).max(last - cap + 1);
+    (first, last)
+}
+
+/// The simulator as a sensor source for the acquisition thread and for
+/// offline runs: per cycle, GPS (when enabled) and tilt readings due since
+/// the last cycle, then the truth and the magnetometer sample at `now_s`.
+#[derive(Debug, Clone)]
+pub struct SimSource {
+    sim: Simulator,
+    next_tilt_k: Option<i64>,
+    next_gps_k: Option<i64>,
+    last_now_s: Option<f64>,
+}
+
+impl SimSource {
+    pub fn new(sim: Simulator) -> Self {
+        SimSource {
+            sim,
+            next_tilt_k: None,
+            next_gps_k: None,
+            last_now_s: None,
+        }
+    }
+
+    pub fn simulator(&self) -> &Simulator {
+        &self.sim
+    }
+}
+
+impl SensorSource for SimSource {
+    fn cycle(
+        &mut self,
+        now_s: f64,
+        refresh_offset: bool,
+    ) -> Result<Vec<(f64, SensorEvent)>, SourceError> {
+        if !now_s.is_finite() {
+            return Err(SourceError {
+                device: "sim".into(),
+                message: format!("cycle time {now_s} is not finite"),
+            });
+        }
+        let mut events = Vec::with_capacity(4);
+        let cfg = self.sim.config();
+        if cfg.gps {
+            let rate = cfg.gps_rate_hz;
+            let (first, last) = due_range(self.next_gps_k, now_s, rate, 4);
+            for k in first..=last {
+                let t = k as f64 / rate;
+                events.push((t, SensorEvent::Motion(self.sim.motion_at(t))));
+            }
+            self.next_gps_k = Some(last + 1);
+        }
+        let rate = cfg.tilt_rate_hz;
+        let scale = self.sim.tilt_scale();
+        let (first, last) = due_range(self.next_tilt_k, now_s, rate, 64);
+        for k in first..=last {
+            let t = k as f64 / rate;
+            let counts = self.sim.tilt_at(t);
+            let (forward_deg, side_deg) = tilt_counts_to_deg(&counts, &scale);
+            events.push((
+                t,
+                SensorEvent::Tilt(TiltSample::Inclinometer {
+                    forward_deg,
+                    side_deg,
+                }),
+            ));
+        }
+        self.next_tilt_k = Some(last + 1);
+        // Stable: GPS before tilt at equal times.
+        events.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let lsb = self.sim.counts_to_volts();
+        let mag = self.sim.mag_at(now_s, refresh_offset);
+        events.push((now_s, SensorEvent::Truth(self.sim.truth_at(now_s))));
+        events.push((now_s, SensorEvent::Mag(mag.to_sample(lsb))));
+        self.last_now_s = Some(now_s);
+        Ok(events)
+    }
+
+    fn period_s(&self) -> f64 {
+        1.0 / self.sim.config().mag_rate_hz
+    }
+
+    fn devices(&self) -> Vec<DeviceStatus> {
+        let cfg = self.sim.config();
+        let ok = |role: &str, device: String| DeviceStatus {
+            role: role.into(),
+            device,
+            state: "ok".into(),
+            last_good_s: self.last_now_s,
+            ..DeviceStatus::default()
+        };
+        let mut out = vec![
+            ok(
+                "magnetometer",
+                format!(
+                    "sim AMR bridge, {}-bit ADC +-{} V",
+                    cfg.adc.bits, cfg.adc.range_v
+                ),
+            ),
+            ok("strap", "sim set/reset strap".into()),
+            ok(
+                "tilt",
+                format!(
+                    "sim electrolytic tilt bridge, {} Hz, tau {} s",
+                    cfg.tilt_rate_hz, cfg.tilt.time_constant_s
+                ),
+            ),
+        ];
+        if cfg.gps {
+            out.push(ok("gps", format!("sim GPS, {} Hz", cfg.gps_rate_hz)));
+        }
+        out
+    }
+}
