@@ -157,7 +157,11 @@ impl Motion {
             .unwrap_or_default();
         let p = plans[idx];
         let dt = (tau - p.t0_s).clamp(0.0, p.dur_s);
-        let accel = (p.speed1_mps - p.speed0_mps) / p.dur_s;
+        let accel = if p.dur_s > 0.0 {
+            (p.speed1_mps - p.speed0_mps) / p.dur_s
+        } else {
+            0.0
+        };
         (
             p.heading0_deg + turned_deg + p.rate_dps * dt,
             p.rate_dps,
@@ -207,10 +211,18 @@ impl Motion {
         let mut f = c_nb.inverse() * (a_ned - gravity_ned);
         if lever_m.norm() > 0.0 {
             let omega = k.body_rate_rps();
-            // Angular acceleration by a central difference of the closed form.
+            // Angular acceleration by a central difference of the closed
+            // form, the rate of turn held: its steps between legs are an
+            // idealisation, not an impulse the sensor should feel.
             let h = 1e-4;
-            let alpha =
-                (self.at(t_s + h).body_rate_rps() - self.at(t_s - h).body_rate_rps()) / (2.0 * h);
+            let rate_held = |t: f64| {
+                Kinematics {
+                    heading_rate_dps: k.heading_rate_dps,
+                    ..self.at(t)
+                }
+                .body_rate_rps()
+            };
+            let alpha = (rate_held(t_s + h) - rate_held(t_s - h)) / (2.0 * h);
             f += alpha.cross(lever_m) + omega.cross(&omega.cross(lever_m));
         }
         f
@@ -343,6 +355,33 @@ mod tests {
         assert!((fwd.to_degrees() - 30.0).abs() < 1e-12);
         let want = (20f64.to_radians().sin() * 30f64.to_radians().cos()).asin();
         assert!((side - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_step_in_rate_of_turn_is_not_an_impulse_at_the_lever_arm() {
+        let c = cfg(vec![
+            Leg::Steady {
+                heading_deg: Some(0.0),
+                duration_s: 10.0,
+                speed_kn: None,
+            },
+            Leg::Turn {
+                rate_dps: 3.0,
+                duration_s: Some(10.0),
+                angle_deg: None,
+                speed_kn: None,
+            },
+        ]);
+        let m = Motion::new(&c);
+        // 1 m forward of the centre: in the turn it feels w^2 r inward
+        // (aft) plus v w to starboard; at the boundary nothing more.
+        let lever = Vector3::new(1.0, 0.0, 0.0);
+        let w = 3f64.to_radians();
+        for t in [10.0, 10.00005, 15.0] {
+            let f = m.specific_force_body(t, &lever, true);
+            assert!((f.x + w * w).abs() < 1e-9, "{t}: {f:?}");
+            assert!((f.y - 6.0 * MPS_PER_KNOT * w).abs() < 1e-9, "{t}: {f:?}");
+        }
     }
 
     #[test]

@@ -50,7 +50,7 @@ pub fn tilt_counts_to_deg(c: &SimTiltCounts, scale: &TiltScale) -> (f64, f64) {
 }
 
 /// Longest integration step of the lag, seconds.
-const MAX_STEP_S: f64 = 0.005;
+const MAX_STEP_S: f64 = 0.01;
 
 /// The sensor's state: the lagged axis angles.
 #[derive(Debug, Clone)]
