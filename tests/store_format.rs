@@ -1,0 +1,396 @@
+//! Calibration store and position file: format, round trip, validation, and
+//! the handling of corrupt and wrong-version files.
+
+use std::fs;
+use std::path::Path;
+
+use compassd::store::{
+    load_calibration_file, load_position, save_position, write_calibration_file, CalibrationFile,
+    CalibrationMode, CalibrationStore, LoadOutcome, Profile, StoreError,
+};
+
+fn profile(offset_x_ut: f64) -> Profile {
+    Profile {
+        mode: CalibrationMode::ThreeD,
+        created: "2025-06-01T12:30:00Z".to_string(),
+        offset_ut: [offset_x_ut, -12.25, 3.5],
+        matrix: [[1.05, 0.02, 0.0], [0.02, 0.95, -0.01], [0.0, -0.01, 1.0]],
+        residual_ut: 0.42,
+        field_ut: 48.7,
+        dip_deg: Some(66.1),
+        points: 1200,
+        coeffs_deg: Some([0.5, -1.25, 2.0, 0.125, -0.25]),
+        notes: "engine off, mooring".to_string(),
+    }
+}
+
+/// The format as a person would write it by hand: every key spelled out.
+const HAND_WRITTEN: &str = r#"
+format = "compassd-calibration"
+version = 1
+active = "motor-on"
+
+[profiles.default]
+mode = "level"
+created = "2025-05-30T08:00:00+02:00"
+offset_ut = [10.0, 20.0, 0.0]
+matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+residual_ut = 0.3
+field_ut = 49.5
+points = 360
+
+[profiles.motor-on]
+mode = "3d"
+created = "2025-06-01T12:30:00Z"
+offset_ut = [31.5, -12.25, 3.5]
+matrix = [[1.05, 0.02, 0.0], [0.02, 0.95, -0.01], [0.0, -0.01, 1.0]]
+residual_ut = 0.42
+field_ut = 48.7
+dip_deg = 66.1
+points = 1200
+coeffs_deg = [0.5, -1.25, 2.0, 0.125, -0.25]
+notes = "engine running"
+"#;
+
+#[test]
+fn hand_written_file_parses_to_exact_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cal.toml");
+    fs::write(&path, HAND_WRITTEN).unwrap();
+    let file = load_calibration_file(&path).unwrap();
+    assert_eq!(file.active.as_deref(), Some("motor-on"));
+    assert_eq!(file.profiles.len(), 2);
+    let d = &file.profiles["default"];
+    assert_eq!(d.mode, CalibrationMode::Level);
+    assert_eq!(d.offset_ut, [10.0, 20.0, 0.0]);
+    assert_eq!(d.dip_deg, None);
+    assert_eq!(d.coeffs_deg, None);
+    assert_eq!(d.points, 360);
+    assert_eq!(d.notes, "");
+    let (name, m) = file.active_profile().unwrap();
+    assert_eq!(name, "motor-on");
+    let mut expected = profile(31.5);
+    expected.notes = "engine running".to_string();
+    assert_eq!(m, &expected);
+
+    // The core's correction: m = W (h - b).
+    let iron = m.iron_correction();
+    let h = nalgebra::Vector3::new(31.5 + 10.0, -12.25, 3.5);
+    let corrected = iron.apply(&h);
+    assert!((corrected.x - 10.5).abs() < 1e-12);
+    assert!((corrected.y - 0.2).abs() < 1e-12);
+    assert!(corrected.z.abs() < 1e-12);
+    assert_eq!(
+        m.deviation().unwrap().coeffs_deg,
+        [0.5, -1.25, 2.0, 0.125, -0.25]
+    );
+    let field = m.expected_field().unwrap();
+    assert_eq!((field.total_ut, field.dip_deg), (48.7, 66.1));
+}
+
+#[test]
+fn store_round_trip_profiles_and_activation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut store, outcome) = CalibrationStore::open(dir.path());
+    assert_eq!(outcome, LoadOutcome::Missing);
+    assert!(store.active().is_none());
+
+    store.set_profile("default", profile(1.0)).unwrap();
+    // The first profile of an empty store becomes active.
+    assert_eq!(store.active_name(), Some("default"));
+    store.set_profile("motor-on", profile(2.0)).unwrap();
+    assert_eq!(store.active_name(), Some("default"));
+    store.activate("motor-on").unwrap();
+    assert_eq!(store.active().unwrap().offset_ut[0], 2.0);
+
+    let text = fs::read_to_string(store.path()).unwrap();
+    assert!(text.contains("format = \"compassd-calibration\""), "{text}");
+    assert!(text.contains("version = 1"), "{text}");
+
+    let (reopened, outcome) = CalibrationStore::open(dir.path());
+    assert_eq!(outcome, LoadOutcome::Loaded);
+    assert_eq!(reopened.file(), store.file());
+    assert_eq!(reopened.active_name(), Some("motor-on"));
+    assert_eq!(
+        reopened.profiles().keys().collect::<Vec<_>>(),
+        vec!["default", "motor-on"]
+    );
+    assert_eq!(reopened.profiles()["default"], profile(1.0));
+
+    let err = store.activate("nope").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "no calibration profile named \"nope\" (profiles: default, motor-on)"
+    );
+    let err = store.set_profile("has space", profile(1.0)).unwrap_err();
+    assert!(matches!(err, StoreError::BadProfileName { .. }), "{err}");
+
+    store.remove_profile("motor-on").unwrap();
+    assert_eq!(store.active_name(), None);
+    let (reopened, _) = CalibrationStore::open(dir.path());
+    assert_eq!(reopened.profiles().len(), 1);
+    assert!(reopened.active().is_none());
+}
+
+#[test]
+fn standalone_file_round_trip_with_one_profile() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fit-output.toml");
+    let file = CalibrationFile::single("default", profile(-7.5));
+    write_calibration_file(&path, &file).unwrap();
+    let back = load_calibration_file(&path).unwrap();
+    assert_eq!(back, file);
+    let (name, p) = back.chosen_profile().unwrap();
+    assert_eq!(name, "default");
+    assert_eq!(p.offset_ut, [-7.5, -12.25, 3.5]);
+
+    // Without `active`, the only profile is the chosen one.
+    let mut no_active = file.clone();
+    no_active.active = None;
+    assert_eq!(no_active.chosen_profile().unwrap().0, "default");
+}
+
+fn assert_invalid(p: Profile, key: &str, reason_part: &str) {
+    let file = CalibrationFile::single("motor-on", p);
+    let err = file.validate(Path::new("cal.toml")).unwrap_err();
+    match &err {
+        StoreError::Invalid {
+            profile, key: k, ..
+        } => {
+            assert_eq!(profile, "motor-on");
+            assert_eq!(*k, key);
+        }
+        other => panic!("expected Invalid for {key}, got {other}"),
+    }
+    let text = err.to_string();
+    assert!(
+        text.starts_with(&format!("cal.toml: profile \"motor-on\": {key}: ")),
+        "{text}"
+    );
+    assert!(text.contains(reason_part), "{text}");
+}
+
+#[test]
+fn validation_names_profile_and_key() {
+    let mut p = profile(1.0);
+    p.offset_ut[1] = f64::NAN;
+    assert_invalid(p, "offset_ut", "component 1 is not a finite number");
+
+    let mut p = profile(1.0);
+    p.offset_ut[2] = -1000.5;
+    assert_invalid(p, "offset_ut", "-1000.5 uT is outside +-1000 uT");
+
+    let mut p = profile(1.0);
+    p.matrix[2][2] = -1.0;
+    assert_invalid(p, "matrix", "is not positive");
+
+    let mut p = profile(1.0);
+    p.matrix = [[1.0, 2.0, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]]; // det 0
+    assert_invalid(p, "matrix", "determinant 0 is not positive");
+
+    let mut p = profile(1.0);
+    p.matrix[0][1] = f64::INFINITY;
+    assert_invalid(p, "matrix", "[0][1] is not a finite number");
+
+    let mut p = profile(1.0);
+    p.residual_ut = -0.1;
+    assert_invalid(p, "residual_ut", "-0.1");
+
+    let mut p = profile(1.0);
+    p.field_ut = 0.0;
+    assert_invalid(p, "field_ut", "0 is not in (0, 1000] uT");
+
+    let mut p = profile(1.0);
+    p.dip_deg = Some(91.0);
+    assert_invalid(p, "dip_deg", "91 is not in [-90, 90]");
+
+    let mut p = profile(1.0);
+    p.coeffs_deg = Some([0.0, 0.0, f64::NAN, 0.0, 0.0]);
+    assert_invalid(p, "coeffs_deg", "coefficient C");
+
+    let mut p = profile(1.0);
+    p.created = "yesterday".to_string();
+    assert_invalid(p, "created", "\"yesterday\" is not an RFC 3339 time");
+
+    // Limits themselves are accepted.
+    let mut p = profile(1.0);
+    p.offset_ut = [1000.0, -1000.0, 0.0];
+    p.dip_deg = Some(-90.0);
+    CalibrationFile::single("edge", p)
+        .validate(Path::new("cal.toml"))
+        .unwrap();
+}
+
+#[test]
+fn a_file_with_a_bad_value_is_refused_by_the_standalone_loader() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cal.toml");
+    fs::write(
+        &path,
+        HAND_WRITTEN.replace("[31.5, -12.25", "[1031.5, -12.25"),
+    )
+    .unwrap();
+    let err = load_calibration_file(&path).unwrap_err().to_string();
+    assert!(
+        err.ends_with(
+            "profile \"motor-on\": offset_ut: component 0 = 1031.5 uT is outside +-1000 uT"
+        ),
+        "{err}"
+    );
+    // An unknown key is named with its line.
+    fs::write(&path, HAND_WRITTEN.replace("points = 360", "pionts = 360")).unwrap();
+    let err = load_calibration_file(&path).unwrap_err().to_string();
+    assert!(err.contains("pionts"), "{err}");
+    assert!(err.contains("line "), "{err}");
+    assert!(!err.contains('\n'), "{err}");
+    // An active name that is not a profile.
+    fs::write(
+        &path,
+        HAND_WRITTEN.replace("active = \"motor-on\"", "active = \"sails\""),
+    )
+    .unwrap();
+    let err = load_calibration_file(&path).unwrap_err().to_string();
+    assert!(
+        err.ends_with("active: \"sails\" is not one of the profiles (default, motor-on)"),
+        "{err}"
+    );
+}
+
+#[test]
+fn corrupt_file_is_moved_aside_with_content_preserved() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.toml");
+    let garbage =
+        "format = \"compassd-calibration\"\nversion = 1\n[profiles.default\nthis is not toml";
+    fs::write(&path, garbage).unwrap();
+
+    let (store, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { moved_to, reason } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert_eq!(moved_to, dir.path().join("calibration.toml.corrupt-1"));
+    assert!(reason.contains("calibration.toml: line 3: "), "{reason}");
+    assert_eq!(fs::read_to_string(&moved_to).unwrap(), garbage);
+    assert!(!path.exists());
+    assert!(store.active().is_none());
+
+    // A second corrupt file never overwrites the first one.
+    fs::write(&path, b"\xff\xfe binary").unwrap();
+    let (_, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { moved_to, reason } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert_eq!(moved_to, dir.path().join("calibration.toml.corrupt-2"));
+    assert!(reason.contains("not UTF-8 text (byte 0)"), "{reason}");
+    assert_eq!(fs::read(&moved_to).unwrap(), b"\xff\xfe binary");
+    assert_eq!(
+        fs::read_to_string(dir.path().join("calibration.toml.corrupt-1")).unwrap(),
+        garbage
+    );
+
+    // After moving aside, the store saves normally.
+    let (mut store, outcome) = CalibrationStore::open(dir.path());
+    assert_eq!(outcome, LoadOutcome::Missing);
+    store.set_profile("default", profile(1.0)).unwrap();
+    assert_eq!(CalibrationStore::open(dir.path()).1, LoadOutcome::Loaded);
+}
+
+#[test]
+fn invalid_value_in_store_is_moved_aside() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.toml");
+    let text = HAND_WRITTEN.replace("residual_ut = 0.3", "residual_ut = -1.0");
+    fs::write(&path, &text).unwrap();
+    let (_, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { moved_to, reason } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert!(
+        reason.ends_with("profile \"default\": residual_ut: -1 is not a finite number >= 0"),
+        "{reason}"
+    );
+    assert_eq!(fs::read_to_string(moved_to).unwrap(), text);
+}
+
+#[test]
+fn wrong_version_is_refused_and_moved_aside() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.toml");
+    // A newer version with a key this version does not know: refused for
+    // its version, not for the key.
+    let text = HAND_WRITTEN.replace("version = 1", "version = 2\nfuture_key = true");
+    fs::write(&path, &text).unwrap();
+    let err = load_calibration_file(&path).unwrap_err().to_string();
+    assert!(
+        err.ends_with("version: 2 is not supported (this compassd reads version 1)"),
+        "{err}"
+    );
+    let (store, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { moved_to, reason } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert!(reason.contains("version: 2 is not supported"), "{reason}");
+    assert_eq!(fs::read_to_string(moved_to).unwrap(), text);
+    assert!(store.profiles().is_empty());
+
+    // Another program's file.
+    fs::write(&path, "format = \"pypilot\"\nversion = 1\n").unwrap();
+    let (_, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { reason, .. } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert!(
+        reason.ends_with("format: \"pypilot\" is not \"compassd-calibration\""),
+        "{reason}"
+    );
+}
+
+#[test]
+fn unreadable_file_is_moved_aside() {
+    // A directory where the file should be cannot be read as a file.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.toml");
+    fs::create_dir(&path).unwrap();
+    fs::write(path.join("inside"), "kept").unwrap();
+    let (mut store, outcome) = CalibrationStore::open(dir.path());
+    let LoadOutcome::Corrupt { moved_to, reason } = outcome else {
+        panic!("expected Corrupt, got {outcome:?}");
+    };
+    assert!(reason.contains("cannot read: Is a directory"), "{reason}");
+    assert_eq!(fs::read_to_string(moved_to.join("inside")).unwrap(), "kept");
+    store.set_profile("default", profile(0.0)).unwrap();
+}
+
+#[test]
+fn position_round_trip_and_validation() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_eq!(load_position(dir.path()).unwrap(), None);
+    save_position(dir.path(), 59.9139, 10.7522, 23.5, "2025-06-01T12:30:00Z").unwrap();
+    let p = load_position(dir.path()).unwrap().unwrap();
+    assert_eq!(
+        (p.lat_deg, p.lon_deg, p.alt_m, p.when.as_str()),
+        (59.9139, 10.7522, 23.5, "2025-06-01T12:30:00Z")
+    );
+    save_position(dir.path(), -33.86, 151.21, -2.0, "2025-06-02T00:00:00Z").unwrap();
+    let p = load_position(dir.path()).unwrap().unwrap();
+    assert_eq!((p.lat_deg, p.lon_deg, p.alt_m), (-33.86, 151.21, -2.0));
+
+    let err = save_position(dir.path(), 91.0, 0.0, 0.0, "2025-06-01T12:30:00Z").unwrap_err();
+    assert!(
+        err.to_string().ends_with("lat_deg: 91 is not in [-90, 90]"),
+        "{err}"
+    );
+    let err = save_position(dir.path(), 0.0, f64::NAN, 0.0, "2025-06-01T12:30:00Z").unwrap_err();
+    assert!(err.to_string().contains("lon_deg: NaN"), "{err}");
+    let err = save_position(dir.path(), 0.0, 0.0, 0.0, "noon").unwrap_err();
+    assert!(err.to_string().contains("when: \"noon\""), "{err}");
+    // Refused saves left the last good position in place.
+    assert_eq!(load_position(dir.path()).unwrap().unwrap().lat_deg, -33.86);
+
+    fs::write(dir.path().join("position.toml"), "format = \"compassd-position\"\nversion = 9\n[position]\nlat_deg = 1.0\nlon_deg = 2.0\nalt_m = 0.0\nwhen = \"2025-06-01T12:30:00Z\"\n").unwrap();
+    let err = load_position(dir.path()).unwrap_err().to_string();
+    assert!(
+        err.ends_with("version: 9 is not supported (this compassd reads version 1)"),
+        "{err}"
+    );
+}
