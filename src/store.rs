@@ -546,9 +546,11 @@ impl CalibrationFile {
         }
         match value.get("version").and_then(|v| v.as_integer()) {
             Some(v) if v == i64::from(CALIBRATION_VERSION) => {}
-            Some(v) => return Err(format_err(format!(
+            Some(v) => {
+                return Err(format_err(format!(
                 "version: {v} is not supported (this compassd reads version {CALIBRATION_VERSION})"
-            ))),
+            )))
+            }
             None => return Err(format_err("version: missing or not an integer".to_string())),
         }
         let file: CalibrationFile = toml::from_str(text).map_err(|e| StoreError::Format {
