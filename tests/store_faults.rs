@@ -164,6 +164,42 @@ fn read_only_file_system_refuses_save_and_keeps_old_file() {
 }
 
 #[test]
+fn corrupt_file_on_read_only_disk_is_never_overwritten() {
+    let top = tempfile::tempdir().unwrap();
+    let Some(mount) = TmpfsMount::new(top.path(), "1m") else {
+        return;
+    };
+    let dir = top.path();
+    let path = dir.join("calibration.toml");
+    fs::write(&path, "version = \"garbled").unwrap();
+    assert!(mount.remount_read_only(), "remount read-only failed");
+    let (mut store, outcome) = CalibrationStore::open(dir);
+    let LoadOutcome::CorruptNotMoved { reason, move_error } = outcome else {
+        panic!("expected CorruptNotMoved, got {outcome:?}");
+    };
+    assert!(reason.contains("calibration.toml: line 1: "), "{reason}");
+    assert_eq!(
+        move_error,
+        format!(
+            "cannot move {} aside: Read-only file system",
+            path.display()
+        )
+    );
+    let err = store.set_profile("default", profile(1.0, 0)).unwrap_err();
+    assert!(matches!(err, StoreError::Blocked { .. }), "{err}");
+    assert!(err.to_string().contains("refusing to overwrite"), "{err}");
+    // Even once the disk is writable again, this store will not save over it.
+    Command::new("mount")
+        .args(["-o", "remount,rw"])
+        .arg(dir)
+        .status()
+        .unwrap();
+    let err = store.save(&old_file()).unwrap_err();
+    assert!(matches!(err, StoreError::Blocked { .. }), "{err}");
+    assert_eq!(fs::read_to_string(&path).unwrap(), "version = \"garbled");
+}
+
+#[test]
 fn permission_denied_state_dir_refuses_save_and_keeps_old_file() {
     let top = tempfile::tempdir().unwrap();
     fs::set_permissions(top.path(), fs::Permissions::from_mode(0o755)).unwrap();
