@@ -42,7 +42,11 @@ fn main() {
         .unwrap_or(10110);
     let exe = std::env::current_exe()
         .ok()
-        .and_then(|p| p.parent().and_then(|p| p.parent()).map(|p| p.join("compassd")))
+        .and_then(|p| {
+            p.parent()
+                .and_then(|p| p.parent())
+                .map(|p| p.join("compassd"))
+        })
         .unwrap_or_else(|| "target/release/compassd".into());
     let mut child = match Command::new(&exe)
         .args(["--config", "config/sim.toml"])
@@ -59,7 +63,10 @@ fn main() {
     {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("cannot start {}: {e} (build with `cargo build --release` first)", exe.display());
+            eprintln!(
+                "cannot start {}: {e} (build with `cargo build --release` first)",
+                exe.display()
+            );
             std::process::exit(1);
         }
     };
@@ -78,7 +85,9 @@ fn main() {
         let lat = latencies.clone();
         let rec = received.clone();
         threads.push(std::thread::spawn(move || {
-            let Ok(mut s) = UnixStream::connect(&sock) else { return };
+            let Ok(mut s) = UnixStream::connect(&sock) else {
+                return;
+            };
             let _ = s.write_all(b"{\"cmd\":\"watch\",\"enable\":true}\n");
             let _ = s.set_read_timeout(Some(Duration::from_millis(500)));
             let mut r = BufReader::new(s);
@@ -88,8 +97,13 @@ fn main() {
                 if r.read_line(&mut line).unwrap_or(0) == 0 {
                     continue;
                 }
-                let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
-                let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else { continue };
+                let now = SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map(|d| d.as_secs_f64())
+                    .unwrap_or(0.0);
+                let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+                    continue;
+                };
                 if v["class"] != "ATT" {
                     continue;
                 }
@@ -108,7 +122,9 @@ fn main() {
     for _ in 0..nmea_clients {
         let nb = nmea_bytes.clone();
         threads.push(std::thread::spawn(move || {
-            let Ok(s) = TcpStream::connect(("127.0.0.1", port)) else { return };
+            let Ok(s) = TcpStream::connect(("127.0.0.1", port)) else {
+                return;
+            };
             let _ = s.set_read_timeout(Some(Duration::from_millis(500)));
             let mut r = BufReader::new(s);
             let mut line = String::new();
@@ -136,16 +152,36 @@ fn main() {
     let cpu_pct = (cpu1 - cpu0) as f64 / ticks / wall * 100.0;
     let mut l = latencies.lock().map(|l| l.clone()).unwrap_or_default();
     l.sort_by(|a, b| a.total_cmp(b));
-    let pct = |p: f64| l.get(((l.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(f64::NAN) * 1e3;
+    let pct = |p: f64| {
+        l.get(((l.len() as f64 - 1.0) * p) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+            * 1e3
+    };
     println!("rate {rate} Hz, {watchers} watchers, {nmea_clients} NMEA TCP clients, {seconds} s");
-    println!("reports received by watchers: {}", received.lock().map(|n| *n).unwrap_or(0));
-    println!("NMEA bytes received: {}", nmea_bytes.lock().map(|n| *n).unwrap_or(0));
+    println!(
+        "reports received by watchers: {}",
+        received.lock().map(|n| *n).unwrap_or(0)
+    );
+    println!(
+        "NMEA bytes received: {}",
+        nmea_bytes.lock().map(|n| *n).unwrap_or(0)
+    );
     println!("CPU: {cpu_pct:.2} % of one core (measured over {wall:.1} s)");
     println!("peak RSS (VmHWM): {:.1} MB", hwm as f64 / 1024.0);
-    println!("latency sample->client: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} samples)", pct(0.5), pct(0.99), pct(1.0), l.len());
+    println!(
+        "latency sample->client: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} samples)",
+        pct(0.5),
+        pct(0.99),
+        pct(1.0),
+        l.len()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn unsafe_kill(pid: u32) {
-    let _ = Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(pid.to_string())
+        .status();
 }

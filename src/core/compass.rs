@@ -111,9 +111,15 @@ pub struct MotionConfig {
     /// Correct apparent tilt for centripetal and longitudinal acceleration
     /// when speed over ground is known.
     pub turn_compensation: bool,
-    /// Time constant of the tilt sensor's own lag, s: the kinematic
-    /// correction is lagged alike so that both line up.
+    /// Time constant of the tilt sensor's own first-order lag, s. With
+    /// `tilt_lag_compensation` the core inverts the lag (`y + tau dy/dt`);
+    /// without it, the kinematic correction is lagged alike so both line up.
     pub tilt_sensor_tau_s: f64,
+    /// Undo the tilt sensor's lag with a lead term. In a seaway the lag is
+    /// the largest error of an electrolytic sensor (a 0.3 s lag on a 3 degree,
+    /// 8 s roll is a 0.7 degree roll error, about 1.5 degrees of heading at
+    /// dip 65).
+    pub tilt_lag_compensation: bool,
     /// A speed older than this is not used, s.
     pub speed_max_age_s: f64,
     /// Rate of turn above which the vehicle is `dynamic`, degrees per second.
@@ -133,11 +139,12 @@ impl Default for MotionConfig {
         MotionConfig {
             turn_compensation: true,
             tilt_sensor_tau_s: 0.0,
+            tilt_lag_compensation: true,
             speed_max_age_s: 5.0,
             dynamic_rot_dps: 1.0,
             dynamic_tilt_rate_dps: 15.0,
             assumed_speed_mps: 3.0,
-            rate_tau_s: 2.0,
+            rate_tau_s: 1.0,
         }
     }
 }
@@ -249,6 +256,8 @@ pub struct Compass {
     // Kinematic correction (lagged like the sensor), in g: (forward, right).
     kin_corr: (f64, f64),
     kin_t: Option<f64>,
+    // Previous raw tilt (pitch, roll, t) for the lag-inverting lead term.
+    lead_prev: Option<(f64, f64, f64)>,
     damper: HeadingDamper,
     rot: RateOfTurn,
     turn_rate: RateOfTurn,
@@ -279,6 +288,7 @@ impl Compass {
             speed: None,
             kin_corr: (0.0, 0.0),
             kin_t: None,
+            lead_prev: None,
             damper: HeadingDamper::new(cfg.damping_tau_s),
             rot: RateOfTurn::new(cfg.rot_tau_s),
             turn_rate: RateOfTurn::new(cfg.motion.rate_tau_s),
@@ -392,6 +402,7 @@ impl Compass {
             return;
         };
         self.stats.tilt_samples += 1;
+        let raw = self.lag_compensated(raw, now_s);
         let raw = self.turn_corrected(raw, now_s);
         let pitch = self.pitch_lp.update(raw.pitch_rad, now_s);
         let roll = self.roll_lp.update(raw.roll_rad, now_s);
@@ -418,6 +429,27 @@ impl Compass {
         });
     }
 
+    /// Inverts a first-order sensor lag: the true input of a lag `tau` is
+    /// `y + tau dy/dt`.
+    fn lag_compensated(&mut self, raw: Tilt, now_s: f64) -> Tilt {
+        let m = self.cfg.motion;
+        if !m.tilt_lag_compensation || m.tilt_sensor_tau_s <= 0.0 {
+            return raw;
+        }
+        let out = match self.lead_prev {
+            Some((p0, r0, t0)) if now_s > t0 && now_s - t0 < 1.0 => {
+                let k = m.tilt_sensor_tau_s / (now_s - t0);
+                Tilt {
+                    pitch_rad: raw.pitch_rad + k * (raw.pitch_rad - p0),
+                    roll_rad: raw.roll_rad + k * (raw.roll_rad - r0),
+                }
+            }
+            _ => raw,
+        };
+        self.lead_prev = Some((raw.pitch_rad, raw.roll_rad, now_s));
+        out
+    }
+
     fn speed_now(&self, now_s: f64) -> Option<SpeedState> {
         self.speed
             .filter(|s| now_s - s.t_s <= self.cfg.motion.speed_max_age_s)
@@ -440,8 +472,15 @@ impl Compass {
             ),
             _ => (0.0, 0.0),
         };
+        // With the lag inverted the correction applies as is; otherwise it
+        // is lagged like the sensor.
+        let lag_tau = if m.tilt_lag_compensation {
+            0.0
+        } else {
+            m.tilt_sensor_tau_s
+        };
         let a = match self.kin_t {
-            Some(t0) => alpha(now_s - t0, m.tilt_sensor_tau_s),
+            Some(t0) => alpha(now_s - t0, lag_tau),
             None => 1.0,
         };
         self.kin_t = Some(now_s);
