@@ -4,7 +4,7 @@
 
 use compassd::acquisition::{run_offline, SensorEvent, SensorSource, Truth};
 use compassd::core::heading::wrap180;
-use compassd::core::{Attitude, Compass, OffsetSchedule, TiltSample};
+use compassd::core::{Attitude, Compass, OffsetSchedule};
 use compassd::sim::{
     accuracy_table, heading_error_stats, ideal_calibration, matching_compass_config, Leg,
     MagnetConfig, SeawayConfig, SimConfig, SimErrors, SimMag, SimSource, Simulator,
@@ -123,55 +123,6 @@ fn all_errors_off_the_pipeline_reproduces_the_truth() {
 /// A first-order lead `y + tau dy/dt` on the inclinometer angles: the
 /// inverse of the tilt sensor's lag. Not in the core yet; used here to show
 /// how much of the default error the lag is.
-struct LagCompensated {
-    inner: SimSource,
-    tau_s: f64,
-    prev: Option<(f64, f64, f64)>,
-}
-
-impl SensorSource for LagCompensated {
-    fn cycle(
-        &mut self,
-        now_s: f64,
-        refresh: bool,
-    ) -> Result<Vec<(f64, SensorEvent)>, compassd::acquisition::SourceError> {
-        let mut ev = self.inner.cycle(now_s, refresh)?;
-        for (t, e) in ev.iter_mut() {
-            if let SensorEvent::Tilt(TiltSample::Inclinometer {
-                forward_deg,
-                side_deg,
-            }) = e
-            {
-                let (f, s) = (*forward_deg, *side_deg);
-                if let Some((t0, f0, s0)) = self.prev {
-                    if *t > t0 {
-                        *forward_deg = f + self.tau_s * (f - f0) / (*t - t0);
-                        *side_deg = s + self.tau_s * (s - s0) / (*t - t0);
-                    }
-                }
-                self.prev = Some((*t, f, s));
-            }
-        }
-        Ok(ev)
-    }
-    fn period_s(&self) -> f64 {
-        self.inner.period_s()
-    }
-    fn devices(&self) -> Vec<compassd::acquisition::DeviceStatus> {
-        self.inner.devices()
-    }
-}
-
-fn rms_heading_error(reports: &[(Attitude, Option<Truth>)], skip_s: f64) -> (f64, f64) {
-    let e: Vec<f64> = reports
-        .iter()
-        .filter(|(a, _)| a.t_s >= skip_s)
-        .map(|(a, t)| wrap180(a.heading_deg.unwrap() - t.unwrap().heading_deg))
-        .collect();
-    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
-    (rms, e.iter().fold(0.0f64, |m, x| m.max(x.abs())))
-}
-
 #[test]
 fn seed_defaults_heading_rms_over_ten_minutes() {
     let cfg = SimConfig::default();
@@ -181,41 +132,30 @@ fn seed_defaults_heading_rms_over_ten_minutes() {
         s.rms_deg, s.max_deg, s.samples
     );
     assert_eq!(s.samples, 5990);
+    assert!(
+        s.rms_deg < 0.5,
+        "target: RMS under 0.5 deg, got {}",
+        s.rms_deg
+    );
 
-    // The tilt sensor's 0.3 s lag in the 8 s / 6 s seaway dominates: the
-    // same run with the lag inverted before the core meets the target.
+    // The tilt sensor's 0.3 s lag in the 8 s / 6 s seaway is what the core's
+    // lead term removes: without it the same run is several times worse.
     let sim = Simulator::new(&cfg, DEFAULT_FIELD_NED_UT).unwrap();
     let mut core = matching_compass_config(&sim).unwrap();
-    core.motion.tilt_sensor_tau_s = 0.0;
-    let mut compass = Compass::new(core);
-    let mut src = LagCompensated {
-        inner: SimSource::new(sim),
-        tau_s: cfg.tilt.time_constant_s,
-        prev: None,
-    };
-    let (rms_comp, max_comp) =
-        rms_heading_error(&run_offline(&mut src, &mut compass, 0.0, 6000), 1.0);
-    println!("  with the tilt lag compensated: RMS {rms_comp:.3} deg, max {max_comp:.3} deg");
-    let no_lag = SimConfig {
-        errors: SimErrors {
-            tilt_lag: false,
-            ..SimErrors::default()
-        },
-        ..cfg.clone()
-    };
-    let s_no_lag = heading_error_stats(&no_lag, DEFAULT_FIELD_NED_UT, None, 600.0, 1.0).unwrap();
-    println!("  without the tilt lag: RMS {:.3} deg", s_no_lag.rms_deg);
-    assert!(rms_comp < 0.5, "{rms_comp}");
-    assert!(s_no_lag.rms_deg < 0.5, "{}", s_no_lag.rms_deg);
-    // The lag explains the rest: at least twice the error.
-    assert!(s.rms_deg > 2.0 * s_no_lag.rms_deg);
-    if s.rms_deg >= 0.5 {
-        println!("  above the 0.5 deg target: the uncompensated tilt lag dominates");
-    }
+    core.motion.tilt_lag_compensation = false;
+    let lagged = heading_error_stats(&cfg, DEFAULT_FIELD_NED_UT, Some(core), 600.0, 1.0).unwrap();
+    println!(
+        "  without lag compensation: RMS {:.3} deg, max {:.3} deg",
+        lagged.rms_deg, lagged.max_deg
+    );
+    assert!(
+        lagged.rms_deg > 2.5 * s.rms_deg,
+        "{} vs {}",
+        lagged.rms_deg,
+        s.rms_deg
+    );
 }
 
-/// The turn leg of the centripetal tests: 30 s straight north, then 60 s
-/// turning to starboard at 3 deg/s at 6 kn, flat water.
 fn turn_config(errors: SimErrors, gps: bool) -> SimConfig {
     SimConfig {
         gps,
@@ -352,12 +292,16 @@ fn accuracy_table_for_the_docs() {
     assert_eq!(rows[19].0, "all off");
     assert!(rows[19].1 < 0.01, "all off: {}", rows[19].1);
     let row = |name: &str| rows.iter().find(|r| r.0 == name).unwrap().1;
-    // The lag is the largest source, whichever way it is counted.
-    for r in &rows[1..10] {
-        assert!(row("no tilt_lag") <= r.1, "{} below no tilt_lag", r.0);
-    }
+    // With the lag inverted by the core, the whole chain meets the target and
+    // the turn accelerations (corrected from GPS speed) are the largest
+    // remaining source.
+    assert!(rows[0].1 < 0.5, "all on: {}", rows[0].1);
     for r in &rows[10..19] {
-        assert!(row("only tilt_lag") >= r.1, "{} above only tilt_lag", r.0);
+        assert!(
+            row("only turn_acceleration") >= r.1,
+            "{} above only turn_acceleration",
+            r.0
+        );
         // Each source alone does at least as badly as nothing at all.
         assert!(r.1 >= rows[19].1 - 1e-3, "{}", r.0);
     }
