@@ -23,7 +23,7 @@ use rand::SeedableRng;
 use crate::acquisition::{DeviceStatus, SensorEvent, SensorSource, SourceError, Truth};
 use crate::core::frame::Mounting;
 use crate::core::heading::wrap360;
-use crate::core::sample::{MagSample, MotionAid, StrapState, TiltSample};
+use crate::core::sample::{MagSample, MotionAid, StrapState};
 
 pub use accuracy::{
     accuracy_table, accuracy_table_for, heading_error_stats, matching_compass_config, ErrorStats,
@@ -36,6 +36,9 @@ pub use config::{
 };
 pub use motion::{inclinometer_angles, Kinematics, Motion};
 pub use tilt::{tilt_counts_to_deg, SimTiltCounts, TiltScale, TiltSensor};
+
+use crate::drivers::tiltbridge::{GenericLineConfig, Protocol, TiltDecoder, TiltReading};
+use crate::drivers::tiltcal::{AxisCalibration, AxisMap, Curve, InclinometerCal};
 
 /// Why a simulator could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -331,15 +334,53 @@ pub struct SimSource {
     next_tilt_k: Option<i64>,
     next_gps_k: Option<i64>,
     last_now_s: Option<f64>,
+    tilt_decoder: TiltDecoder,
+    tilt_cal: InclinometerCal,
+    tilt_out_of_range: u64,
+}
+
+/// The generic bridge line the simulated tilt bridge sends: `x,y,temp`.
+pub fn sim_tilt_line_config() -> GenericLineConfig {
+    GenericLineConfig {
+        separator: ',',
+        prefix: String::new(),
+        x_field: 0,
+        y_field: 1,
+        temperature_field: Some(2),
+        checksum: false,
+    }
+}
+
+/// The counts-to-angle calibration matching the simulated tilt sensor's
+/// nominal scale (its offset, gain and cross-axis errors stay uncorrected,
+/// as on an installed sensor that was calibrated once).
+pub fn sim_tilt_calibration(scale: &TiltScale, range_deg: f64) -> InclinometerCal {
+    let axis = |i: usize| AxisCalibration {
+        curve: Curve::Linear {
+            zero_counts: scale.zero_counts[i],
+            counts_per_deg: scale.counts_per_deg[i],
+        },
+        range_deg,
+        cross_axis_beta0_deg: None,
+    };
+    InclinometerCal {
+        x: axis(0),
+        y: axis(1),
+        map: AxisMap::default(),
+    }
 }
 
 impl SimSource {
     pub fn new(sim: Simulator) -> Self {
+        let tilt_cal = sim_tilt_calibration(&sim.tilt_scale(), 80.0);
         SimSource {
             sim,
             next_tilt_k: None,
             next_gps_k: None,
             last_now_s: None,
+            tilt_decoder: TiltDecoder::new(Protocol::Generic(sim_tilt_line_config()), 256),
+            tilt_cal,
+            tilt_out_of_range: 0,
         }
     }
 
@@ -372,19 +413,20 @@ impl SensorSource for SimSource {
             self.next_gps_k = Some(last + 1);
         }
         let rate = cfg.tilt_rate_hz;
-        let scale = self.sim.tilt_scale();
         let (first, last) = due_range(self.next_tilt_k, now_s, rate, 64);
         for k in first..=last {
             let t = k as f64 / rate;
-            let counts = self.sim.tilt_at(t);
-            let (forward_deg, side_deg) = tilt_counts_to_deg(&counts, &scale);
-            events.push((
-                t,
-                SensorEvent::Tilt(TiltSample::Inclinometer {
-                    forward_deg,
-                    side_deg,
-                }),
-            ));
+            // The bridge's serial line, decoded exactly as a hardware bridge's.
+            let mut line = self.sim.tilt_at(t).bridge_line().into_bytes();
+            line.extend_from_slice(b"\r\n");
+            for reading in self.tilt_decoder.push(&line) {
+                if let TiltReading::Counts(c) = reading {
+                    match self.tilt_cal.angles(c.x_counts, c.y_counts) {
+                        Ok(a) => events.push((t, SensorEvent::Tilt(a.into()))),
+                        Err(_) => self.tilt_out_of_range += 1,
+                    }
+                }
+            }
         }
         self.next_tilt_k = Some(last + 1);
         // Stable: GPS before tilt at equal times.
@@ -427,6 +469,12 @@ impl SensorSource for SimSource {
                 ),
             ),
         ];
+        let c = self.tilt_decoder.counters();
+        if let Some(tilt) = out.get_mut(2) {
+            tilt.errors =
+                c.too_long + c.not_utf8 + c.garbage + c.bad_checksum + self.tilt_out_of_range;
+            tilt.last_error = self.tilt_decoder.last_error().map(|e| e.to_string());
+        }
         if cfg.gps {
             out.push(ok("gps", format!("sim GPS, {} Hz", cfg.gps_rate_hz)));
         }
