@@ -481,3 +481,16 @@ impl SensorSource for SimSource {
         out
     }
 }
+
+/// Earth's field for a simulator configuration, in NED microtesla: the
+/// configured override, else the World Magnetic Model at the configured
+/// place and date.
+pub fn earth_field_ned_ut(cfg: &SimConfig) -> Result<[f64; 3], String> {
+    if let Some(f) = cfg.field_ned_ut {
+        return Ok(f);
+    }
+    let date = cfg.date().map_err(|e| format!("sim.date: {e}"))?;
+    let g = crate::geomag::field_at(cfg.lat_deg, cfg.lon_deg, cfg.alt_km, date)
+        .map_err(|e| format!("sim: {e}"))?;
+    Ok([g.north_ut, g.east_ut, g.down_ut])
+}
