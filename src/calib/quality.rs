@@ -1,0 +1,839 @@
+//! Quality figures of a calibration fit, and the gates that accept or refuse
+//! it with the reason in words.
+//!
+//! A fit that fails a gate is refused and must never be applied: the session
+//! ([`super::session`]) only hands out a calibration after [`evaluate`] has
+//! accepted it.
+//!
+//! Figures ([`Quality`]): number of points; heading coverage (sectors of the
+//! circle with at least one point, and the largest gap between consecutive
+//! headings); sphere coverage for 3-D fits (fraction of 20 equal-area cells,
+//! the faces of an icosahedron, holding at least one corrected direction);
+//! RMS radial residual as a percentage of the field; the fitted field against
+//! the expected one; dip consistency when tilt is known; the fit's scaled
+//! condition number; the turn rate while sampling; outliers rejected.
+//!
+//! Which field is compared: level and three-heading fits see the horizontal
+//! field (`fitted_field_ut`, `expected_field_ut` and the range
+//! `horizontal_field_range_ut` are horizontal); 3-D fits see the total field
+//! (`field_range_ut`). The horizontal range is wider at the bottom than the
+//! total one because at a dip of 72 degrees (Scandinavia, Canada) the
+//! horizontal field is already below 15 uT.
+
+use nalgebra::{Matrix2, Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::deviation::largest_gap_deg;
+use super::ellipsoid::norm3;
+use super::{
+    heading_of_deg, level_points, wrap180, wrap360, DeviationFit, EllipsoidFit, FitError,
+    IronCalibration, LevelFit, LevelModel, SphereFit, ThreeHeadingFit,
+};
+
+/// The largest gap between consecutive headings: `gap_deg` from `from_deg`
+/// clockwise to `to_deg`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Gap {
+    pub gap_deg: f64,
+    pub from_deg: f64,
+    pub to_deg: f64,
+}
+
+/// Heading coverage of a set of headings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HeadingCoverage {
+    /// Number of sectors the circle is cut into.
+    pub sectors: usize,
+    /// Sectors holding at least one heading.
+    pub sectors_filled: usize,
+    /// `sectors_filled * 360 / sectors`.
+    pub coverage_deg: f64,
+    /// Largest gap between consecutive headings.
+    pub largest_gap: Gap,
+}
+
+/// Coverage of `headings_deg` over `sectors` equal sectors (at least 1).
+pub fn heading_coverage(headings_deg: &[f64], sectors: usize) -> HeadingCoverage {
+    let sectors = sectors.clamp(1, 3600);
+    let mut filled = vec![false; sectors];
+    for h in headings_deg.iter().filter(|h| h.is_finite()) {
+        let i = ((wrap360(*h) / 360.0) * sectors as f64) as usize;
+        filled[i.min(sectors - 1)] = true;
+    }
+    let n = filled.iter().filter(|f| **f).count();
+    let finite: Vec<f64> = headings_deg
+        .iter()
+        .cloned()
+        .filter(|h| h.is_finite())
+        .collect();
+    let (gap_deg, from_deg, to_deg) = largest_gap_deg(&finite);
+    HeadingCoverage {
+        sectors,
+        sectors_filled: n,
+        coverage_deg: n as f64 * 360.0 / sectors as f64,
+        largest_gap: Gap {
+            gap_deg,
+            from_deg,
+            to_deg,
+        },
+    }
+}
+
+/// Centres of the 20 faces of an icosahedron (the vertices of a
+/// dodecahedron): 20 equal-area cells on the sphere.
+fn sphere_cells() -> [Vector3<f64>; 20] {
+    let phi = (1.0 + 5f64.sqrt()) / 2.0;
+    let ip = 1.0 / phi;
+    let mut v = [Vector3::zeros(); 20];
+    let mut i = 0;
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                v[i] = Vector3::new(sx, sy, sz);
+                i += 1;
+            }
+        }
+    }
+    for a in [-1.0, 1.0] {
+        for b in [-1.0, 1.0] {
+            v[i] = Vector3::new(0.0, a * ip, b * phi);
+            v[i + 1] = Vector3::new(a * ip, b * phi, 0.0);
+            v[i + 2] = Vector3::new(a * phi, 0.0, b * ip);
+            i += 3;
+        }
+    }
+    v.map(|c| c.normalize())
+}
+
+/// Fraction (0..1) of the 20 icosahedron cells holding at least one of the
+/// (corrected, centred) field directions. Zero vectors are ignored.
+pub fn sphere_coverage(directions: &[[f64; 3]]) -> f64 {
+    let cells = sphere_cells();
+    let mut filled = [false; 20];
+    for d in directions {
+        let v = Vector3::from(*d);
+        if !(v.norm() > 0.0) || !v.iter().all(|x| x.is_finite()) {
+            continue;
+        }
+        let mut best = (f64::MIN, 0);
+        for (i, c) in cells.iter().enumerate() {
+            let dot = c.dot(&v);
+            if dot > best.0 {
+                best = (dot, i);
+            }
+        }
+        filled[best.1] = true;
+    }
+    filled.iter().filter(|f| **f).count() as f64 / 20.0
+}
+
+/// Turn rates (deg/s, absolute) over consecutive intervals of at least
+/// `min_interval_s` in a `(heading_deg, t_s)` series (time ascending).
+/// Intervals shorter than that are merged, so sensor noise on closely spaced
+/// samples does not read as turning.
+pub fn turn_rates_deg_s(samples: &[(f64, f64)], min_interval_s: f64) -> Vec<f64> {
+    let mut rates = Vec::new();
+    let mut anchor: Option<(f64, f64)> = None;
+    let mut turned = 0.0;
+    let mut last_h = 0.0;
+    for &(h, t) in samples {
+        if !(h.is_finite() && t.is_finite()) {
+            continue;
+        }
+        match anchor {
+            None => {
+                anchor = Some((h, t));
+                last_h = h;
+                turned = 0.0;
+            }
+            Some((_, t0)) => {
+                turned += wrap180(h - last_h);
+                last_h = h;
+                let dt = t - t0;
+                if dt >= min_interval_s && dt > 0.0 {
+                    rates.push(turned.abs() / dt);
+                    anchor = Some((h, t));
+                    turned = 0.0;
+                }
+            }
+        }
+    }
+    rates
+}
+
+/// The value below which `q` (0..1) of `values` lie (nearest rank).
+pub fn percentile(values: &[f64], q: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let idx = ((q.clamp(0.0, 1.0) * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    Some(v[idx])
+}
+
+/// Quality figures of one fit. `None` = not applicable to this kind of fit.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Quality {
+    /// Points (or reference headings) used.
+    pub points: usize,
+    /// Heading coverage in degrees (`sectors_filled * 360 / sectors`).
+    pub heading_coverage_deg: Option<f64>,
+    /// Sectors holding at least one heading.
+    pub sectors_filled: Option<usize>,
+    /// Number of heading sectors.
+    pub sectors: Option<usize>,
+    /// Largest gap between consecutive headings.
+    pub largest_gap: Option<Gap>,
+    /// Fraction (0..1) of the 20 sphere cells covered (3-D fits).
+    pub sphere_coverage: Option<f64>,
+    /// RMS radial residual as a percentage of the field.
+    pub rms_residual_pct: Option<f64>,
+    /// Fitted field: horizontal for level and three-heading fits, total for
+    /// 3-D fits; the natural (unscaled) one.
+    pub fitted_field_ut: Option<f64>,
+    /// Expected field of the same kind, when known.
+    pub expected_field_ut: Option<f64>,
+    /// Mean dip of the corrected samples, degrees (positive down).
+    pub dip_mean_deg: Option<f64>,
+    /// Standard deviation of the dip, degrees (dip consistency).
+    pub dip_std_deg: Option<f64>,
+    /// Scaled condition number of the fit.
+    pub condition_number: Option<f64>,
+    /// 90th percentile of the turn rate while sampling, deg/s.
+    pub turn_rate_deg_s: Option<f64>,
+    /// Points left out as outliers.
+    pub rejected_outliers: usize,
+    /// Deviation fit: RMS residual, degrees.
+    pub rms_residual_deg: Option<f64>,
+}
+
+fn dip_stats(level: &[[f64; 3]]) -> (Option<f64>, Option<f64>) {
+    if level.is_empty() {
+        return (None, None);
+    }
+    let dips: Vec<f64> = level
+        .iter()
+        .map(|v| v[2].atan2(v[0].hypot(v[1])).to_degrees())
+        .collect();
+    let n = dips.len() as f64;
+    let mean = dips.iter().sum::<f64>() / n;
+    let var = dips.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+    (Some(mean), Some(var.sqrt()))
+}
+
+/// Quality of a level fit over its samples. `expected_horizontal_ut` is the
+/// expected horizontal field. Dip figures only when the vertical offset was
+/// estimated (otherwise the vertical component carries the unknown offset).
+pub fn assess_level(
+    fit: &LevelFit,
+    raw_body_ut: &[[f64; 3]],
+    tilt: Option<&[(f64, f64)]>,
+    expected_horizontal_ut: Option<f64>,
+    sectors: usize,
+) -> Quality {
+    let level: Vec<[f64; 3]> = match tilt {
+        Some(t) => level_points(raw_body_ut, t, &fit.calibration).unwrap_or_default(),
+        None => raw_body_ut
+            .iter()
+            .map(|h| fit.calibration.apply(*h))
+            .collect(),
+    };
+    let headings: Vec<f64> = level.iter().map(|v| heading_of_deg(v[0], v[1])).collect();
+    let cov = heading_coverage(&headings, sectors);
+    let (dip_mean, dip_std) = if fit.offset_z_estimated {
+        dip_stats(&level)
+    } else {
+        (None, None)
+    };
+    Quality {
+        points: fit.points,
+        heading_coverage_deg: Some(cov.coverage_deg),
+        sectors_filled: Some(cov.sectors_filled),
+        sectors: Some(cov.sectors),
+        largest_gap: Some(cov.largest_gap),
+        rms_residual_pct: Some(fit.residual_pct),
+        fitted_field_ut: Some(fit.horizontal_field_ut),
+        expected_field_ut: expected_horizontal_ut,
+        dip_mean_deg: dip_mean,
+        dip_std_deg: dip_std,
+        condition_number: Some(fit.condition_number),
+        ..Quality::default()
+    }
+}
+
+/// Quality of a 3-D calibration over its samples (`fitted_field_ut` = the
+/// natural field, before any scaling). Heading coverage and dip when tilt is
+/// given.
+#[allow(clippy::too_many_arguments)]
+fn assess_3d(
+    calibration: &IronCalibration,
+    natural_field_ut: f64,
+    residual_pct: f64,
+    condition: f64,
+    points: usize,
+    rejected: usize,
+    raw_body_ut: &[[f64; 3]],
+    tilt: Option<&[(f64, f64)]>,
+    expected_ut: Option<f64>,
+    sectors: usize,
+) -> Quality {
+    let corrected: Vec<[f64; 3]> = raw_body_ut.iter().map(|h| calibration.apply(*h)).collect();
+    let mut q = Quality {
+        points,
+        sphere_coverage: Some(sphere_coverage(&corrected)),
+        rms_residual_pct: Some(residual_pct),
+        fitted_field_ut: Some(natural_field_ut),
+        expected_field_ut: expected_ut,
+        condition_number: Some(condition),
+        rejected_outliers: rejected,
+        ..Quality::default()
+    };
+    if let Some(t) = tilt {
+        if let Ok(level) = level_points(raw_body_ut, t, calibration) {
+            let headings: Vec<f64> = level.iter().map(|v| heading_of_deg(v[0], v[1])).collect();
+            let cov = heading_coverage(&headings, sectors);
+            q.heading_coverage_deg = Some(cov.coverage_deg);
+            q.sectors_filled = Some(cov.sectors_filled);
+            q.sectors = Some(cov.sectors);
+            q.largest_gap = Some(cov.largest_gap);
+            let (m, s) = dip_stats(&level);
+            q.dip_mean_deg = m;
+            q.dip_std_deg = s;
+        }
+    }
+    q
+}
+
+/// Quality of a sphere fit (expected = total field).
+pub fn assess_sphere(
+    fit: &SphereFit,
+    raw_body_ut: &[[f64; 3]],
+    tilt: Option<&[(f64, f64)]>,
+    expected_ut: Option<f64>,
+    sectors: usize,
+) -> Quality {
+    assess_3d(
+        &fit.calibration,
+        fit.radius_ut,
+        fit.residual_pct,
+        fit.condition_number,
+        fit.points,
+        fit.rejected,
+        raw_body_ut,
+        tilt,
+        expected_ut,
+        sectors,
+    )
+}
+
+/// Quality of an ellipsoid fit (expected = total field).
+pub fn assess_ellipsoid(
+    fit: &EllipsoidFit,
+    raw_body_ut: &[[f64; 3]],
+    tilt: Option<&[(f64, f64)]>,
+    expected_ut: Option<f64>,
+    sectors: usize,
+) -> Quality {
+    assess_3d(
+        &fit.calibration,
+        fit.natural_field_ut,
+        fit.residual_pct,
+        fit.condition_number,
+        fit.points,
+        fit.rejected,
+        raw_body_ut,
+        tilt,
+        expected_ut,
+        sectors,
+    )
+}
+
+/// Quality of a three-heading fit (expected = horizontal field).
+pub fn assess_three(fit: &ThreeHeadingFit, expected_horizontal_ut: Option<f64>) -> Quality {
+    Quality {
+        points: 3,
+        largest_gap: Some(fit.largest_gap),
+        rms_residual_pct: Some(fit.residual_pct),
+        fitted_field_ut: Some(fit.horizontal_field_ut),
+        expected_field_ut: expected_horizontal_ut,
+        ..Quality::default()
+    }
+}
+
+/// Quality of a deviation fit; `compass_headings_deg` are the points'
+/// compass headings.
+pub fn assess_deviation(fit: &DeviationFit, compass_headings_deg: &[f64], sectors: usize) -> Quality {
+    let cov = heading_coverage(compass_headings_deg, sectors);
+    Quality {
+        points: fit.points,
+        heading_coverage_deg: Some(cov.coverage_deg),
+        sectors_filled: Some(cov.sectors_filled),
+        sectors: Some(cov.sectors),
+        largest_gap: Some(cov.largest_gap),
+        condition_number: Some(fit.condition_number),
+        rms_residual_deg: Some(fit.rms_deg),
+        ..Quality::default()
+    }
+}
+
+/// The gate settings. Defaults are chosen to accept a careful calibration
+/// and refuse a hurried or disturbed one; each is a configuration key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Gates {
+    /// Level fits: minimum points.
+    pub min_points_level: usize,
+    /// 3-D fits: minimum points (MotionCal uses 100-150, ArduPilot 300).
+    pub min_points_3d: usize,
+    /// Heading sectors for coverage (36 = 10 degrees each).
+    pub heading_sectors: usize,
+    /// Level fits: minimum heading coverage, degrees.
+    pub min_heading_coverage_deg: f64,
+    /// Level fits: largest allowed gap between consecutive headings.
+    pub max_heading_gap_deg: f64,
+    /// Largest RMS radial residual, percent of the field.
+    pub max_residual_pct: f64,
+    /// Total field range for 3-D fits, uT.
+    pub field_range_ut: [f64; 2],
+    /// Horizontal field range for level and three-heading fits, uT.
+    pub horizontal_field_range_ut: [f64; 2],
+    /// Largest difference between fitted and expected field, percent.
+    pub max_field_error_pct: f64,
+    /// 3-D fits: minimum fraction of the 20 sphere cells covered.
+    pub min_sphere_coverage: f64,
+    /// Largest scaled condition number.
+    pub max_condition_number: f64,
+    /// Soft-iron matrix diagonal range (after scaling to det 1).
+    pub soft_iron_diagonal_range: [f64; 2],
+    /// Largest soft-iron off-diagonal (after scaling to det 1).
+    pub max_soft_iron_off_diagonal: f64,
+    /// Largest turn rate (90th percentile) while sampling, deg/s; not applied
+    /// to 3-D fits, which do not use the tilt sensor that turning disturbs.
+    pub max_turn_rate_deg_s: f64,
+    /// Largest dip standard deviation, degrees.
+    pub max_dip_std_deg: f64,
+    /// Swing: minimum reference points (5 fit exactly and prove nothing).
+    pub min_swing_points: usize,
+    /// Swing: largest gap between reference headings.
+    pub max_swing_gap_deg: f64,
+    /// Swing: largest RMS residual, degrees.
+    pub max_swing_rms_deg: f64,
+    /// Three-heading: largest gap between the three headings.
+    pub max_three_heading_gap_deg: f64,
+    /// Three-heading: largest RMS residual, percent of the horizontal field.
+    pub max_three_heading_residual_pct: f64,
+}
+
+impl Default for Gates {
+    fn default() -> Self {
+        Gates {
+            min_points_level: 30,
+            min_points_3d: 100,
+            heading_sectors: 36,
+            min_heading_coverage_deg: 300.0,
+            max_heading_gap_deg: 60.0,
+            max_residual_pct: 2.0,
+            field_range_ut: [15.0, 100.0],
+            horizontal_field_range_ut: [5.0, 100.0],
+            max_field_error_pct: 15.0,
+            min_sphere_coverage: 0.6,
+            max_condition_number: 100.0,
+            soft_iron_diagonal_range: [0.5, 2.0],
+            max_soft_iron_off_diagonal: 0.3,
+            max_turn_rate_deg_s: 30.0,
+            max_dip_std_deg: 3.0,
+            min_swing_points: 8,
+            max_swing_gap_deg: 90.0,
+            max_swing_rms_deg: 1.5,
+            max_three_heading_gap_deg: 180.0,
+            max_three_heading_residual_pct: 5.0,
+        }
+    }
+}
+
+/// Unit of a residual in a [`Reason`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ResidualUnit {
+    Percent,
+    Degrees,
+}
+
+impl std::fmt::Display for ResidualUnit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ResidualUnit::Percent => "%",
+            ResidualUnit::Degrees => "deg",
+        })
+    }
+}
+
+/// Why a fit was refused, in words a person on deck understands.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum Reason {
+    #[error("too few points: {points} < {min}")]
+    TooFewPoints { points: usize, min: usize },
+    #[error("gap in heading coverage: {gap_deg:.0} deg between {from_deg:.0} and {to_deg:.0} deg")]
+    CoverageGap {
+        gap_deg: f64,
+        from_deg: f64,
+        to_deg: f64,
+    },
+    #[error("heading coverage too small: {coverage_deg:.0} deg < {min_deg} deg")]
+    TooLittleCoverage { coverage_deg: f64, min_deg: f64 },
+    #[error("too little of the sphere covered: {covered_pct:.0} % < {min_pct:.0} %")]
+    SphereCoverage { covered_pct: f64, min_pct: f64 },
+    #[error("turned too fast: {rate_deg_s:.1} deg/s > {max_deg_s} deg/s")]
+    TurnedTooFast { rate_deg_s: f64, max_deg_s: f64 },
+    #[error("inconsistent: residual {residual:.1} {unit} > {max} {unit}")]
+    Inconsistent {
+        residual: f64,
+        max: f64,
+        unit: ResidualUnit,
+    },
+    #[error("field out of range: {field_ut:.0} uT not in {min_ut}..{max_ut} uT")]
+    FieldOutOfRange {
+        field_ut: f64,
+        min_ut: f64,
+        max_ut: f64,
+    },
+    #[error(
+        "field differs from expected: {field_ut:.1} uT vs {expected_ut:.1} uT \
+         ({error_pct:.0} % > {max_pct} %)"
+    )]
+    FieldMismatch {
+        field_ut: f64,
+        expected_ut: f64,
+        error_pct: f64,
+        max_pct: f64,
+    },
+    #[error("inconsistent dip: spread {std_deg:.1} deg > {max_deg} deg")]
+    DipInconsistent { std_deg: f64, max_deg: f64 },
+    #[error("ill-conditioned: condition number {condition:.0} > {max}")]
+    IllConditioned { condition: f64, max: f64 },
+    #[error("soft-iron matrix out of range: {detail}")]
+    SoftIronOutOfRange { detail: String },
+    #[error("fit failed: {0}")]
+    FitFailed(FitError),
+}
+
+/// The decision on a fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "verdict", content = "reasons", rename_all = "snake_case")]
+pub enum Verdict {
+    Accepted,
+    Refused(Vec<Reason>),
+}
+
+impl Verdict {
+    pub fn is_accepted(&self) -> bool {
+        matches!(self, Verdict::Accepted)
+    }
+}
+
+/// A fit of any kind, for [`evaluate`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Fitted {
+    Level(LevelFit),
+    Sphere(SphereFit),
+    Ellipsoid(EllipsoidFit),
+    ThreeHeading(ThreeHeadingFit),
+    Deviation(DeviationFit),
+}
+
+impl Fitted {
+    /// The iron calibration this fit proposes (none for a deviation fit).
+    pub fn calibration(&self) -> Option<IronCalibration> {
+        match self {
+            Fitted::Level(f) => Some(f.calibration),
+            Fitted::Sphere(f) => Some(f.calibration),
+            Fitted::Ellipsoid(f) => Some(f.calibration),
+            Fitted::ThreeHeading(f) => Some(f.calibration),
+            Fitted::Deviation(_) => None,
+        }
+    }
+}
+
+fn check_field(
+    reasons: &mut Vec<Reason>,
+    q: &Quality,
+    range: [f64; 2],
+    gates: &Gates,
+) {
+    if let Some(f) = q.fitted_field_ut {
+        if !(f >= range[0] && f <= range[1]) {
+            reasons.push(Reason::FieldOutOfRange {
+                field_ut: f,
+                min_ut: range[0],
+                max_ut: range[1],
+            });
+        }
+        if let Some(e) = q.expected_field_ut.filter(|e| *e > 0.0) {
+            let err = 100.0 * (f - e).abs() / e;
+            if !(err <= gates.max_field_error_pct) {
+                reasons.push(Reason::FieldMismatch {
+                    field_ut: f,
+                    expected_ut: e,
+                    error_pct: err,
+                    max_pct: gates.max_field_error_pct,
+                });
+            }
+        }
+    }
+}
+
+fn check_residual_pct(reasons: &mut Vec<Reason>, q: &Quality, max: f64) {
+    if let Some(r) = q.rms_residual_pct {
+        if !(r <= max) {
+            reasons.push(Reason::Inconsistent {
+                residual: r,
+                max,
+                unit: ResidualUnit::Percent,
+            });
+        }
+    }
+}
+
+fn check_condition(reasons: &mut Vec<Reason>, q: &Quality, gates: &Gates) {
+    if let Some(c) = q.condition_number {
+        if !(c <= gates.max_condition_number) {
+            reasons.push(Reason::IllConditioned {
+                condition: c,
+                max: gates.max_condition_number,
+            });
+        }
+    }
+}
+
+fn check_turn_rate(reasons: &mut Vec<Reason>, q: &Quality, gates: &Gates) {
+    if let Some(r) = q.turn_rate_deg_s {
+        if r > gates.max_turn_rate_deg_s {
+            reasons.push(Reason::TurnedTooFast {
+                rate_deg_s: r,
+                max_deg_s: gates.max_turn_rate_deg_s,
+            });
+        }
+    }
+}
+
+fn check_dip(reasons: &mut Vec<Reason>, q: &Quality, gates: &Gates) {
+    if let Some(s) = q.dip_std_deg {
+        if !(s <= gates.max_dip_std_deg) {
+            reasons.push(Reason::DipInconsistent {
+                std_deg: s,
+                max_deg: gates.max_dip_std_deg,
+            });
+        }
+    }
+}
+
+fn check_heading_coverage(reasons: &mut Vec<Reason>, q: &Quality, gates: &Gates) {
+    let cov = q.heading_coverage_deg.unwrap_or(0.0);
+    if !(cov >= gates.min_heading_coverage_deg) {
+        reasons.push(Reason::TooLittleCoverage {
+            coverage_deg: cov,
+            min_deg: gates.min_heading_coverage_deg,
+        });
+    }
+    if let Some(g) = q.largest_gap {
+        if !(g.gap_deg <= gates.max_heading_gap_deg) {
+            reasons.push(Reason::CoverageGap {
+                gap_deg: g.gap_deg,
+                from_deg: g.from_deg,
+                to_deg: g.to_deg,
+            });
+        }
+    }
+}
+
+/// Soft-iron shape checks on `w` scaled to determinant 1 (shape only; the
+/// scale is judged by the field gates).
+fn check_soft_iron(reasons: &mut Vec<Reason>, w: &[Vec<f64>], gates: &Gates) {
+    let n = w.len();
+    let det = if n == 2 {
+        Matrix2::new(w[0][0], w[0][1], w[1][0], w[1][1]).determinant()
+    } else {
+        Matrix3::new(
+            w[0][0], w[0][1], w[0][2], w[1][0], w[1][1], w[1][2], w[2][0], w[2][1], w[2][2],
+        )
+        .determinant()
+    };
+    if !(det > 0.0) || !det.is_finite() {
+        reasons.push(Reason::SoftIronOutOfRange {
+            detail: format!("determinant {det:.3} is not positive"),
+        });
+        return;
+    }
+    let s = det.powf(-1.0 / n as f64);
+    let [lo, hi] = gates.soft_iron_diagonal_range;
+    for (i, row) in w.iter().enumerate() {
+        let d = row[i] * s;
+        if !(d >= lo && d <= hi) {
+            reasons.push(Reason::SoftIronOutOfRange {
+                detail: format!("diagonal {d:.2} not in {lo}..{hi}"),
+            });
+            return;
+        }
+    }
+    for (i, row) in w.iter().enumerate() {
+        for (k, v) in row.iter().enumerate() {
+            let o = (v * s).abs();
+            if i != k && !(o <= gates.max_soft_iron_off_diagonal) {
+                reasons.push(Reason::SoftIronOutOfRange {
+                    detail: format!("off-diagonal {o:.2} > {}", gates.max_soft_iron_off_diagonal),
+                });
+                return;
+            }
+        }
+    }
+}
+
+/// Judge a fit by its quality figures. Every failed gate adds a reason.
+pub fn evaluate(fit: &Fitted, quality: &Quality, gates: &Gates) -> Verdict {
+    let mut r = Vec::new();
+    let q = quality;
+    let min_points = |r: &mut Vec<Reason>, min: usize| {
+        if q.points < min {
+            r.push(Reason::TooFewPoints {
+                points: q.points,
+                min,
+            });
+        }
+    };
+    match fit {
+        Fitted::Level(f) => {
+            min_points(&mut r, gates.min_points_level);
+            check_heading_coverage(&mut r, q, gates);
+            check_residual_pct(&mut r, q, gates.max_residual_pct);
+            check_field(&mut r, q, gates.horizontal_field_range_ut, gates);
+            check_condition(&mut r, q, gates);
+            if f.model == LevelModel::SoftIron {
+                let m = &f.calibration.matrix;
+                let w2 = vec![vec![m[0][0], m[0][1]], vec![m[1][0], m[1][1]]];
+                check_soft_iron(&mut r, &w2, gates);
+            }
+            check_turn_rate(&mut r, q, gates);
+            check_dip(&mut r, q, gates);
+        }
+        Fitted::Sphere(_) | Fitted::Ellipsoid(_) => {
+            min_points(&mut r, gates.min_points_3d);
+            let cov = q.sphere_coverage.unwrap_or(0.0);
+            if !(cov >= gates.min_sphere_coverage) {
+                r.push(Reason::SphereCoverage {
+                    covered_pct: 100.0 * cov,
+                    min_pct: 100.0 * gates.min_sphere_coverage,
+                });
+            }
+            check_residual_pct(&mut r, q, gates.max_residual_pct);
+            check_field(&mut r, q, gates.field_range_ut, gates);
+            check_condition(&mut r, q, gates);
+            if let Fitted::Ellipsoid(f) = fit {
+                let w: Vec<Vec<f64>> = f.calibration.matrix.iter().map(|r| r.to_vec()).collect();
+                check_soft_iron(&mut r, &w, gates);
+            }
+            check_dip(&mut r, q, gates);
+        }
+        Fitted::ThreeHeading(f) => {
+            min_points(&mut r, 3);
+            let g = f.largest_gap;
+            if !(g.gap_deg <= gates.max_three_heading_gap_deg) {
+                r.push(Reason::CoverageGap {
+                    gap_deg: g.gap_deg,
+                    from_deg: g.from_deg,
+                    to_deg: g.to_deg,
+                });
+            }
+            check_residual_pct(&mut r, q, gates.max_three_heading_residual_pct);
+            check_field(&mut r, q, gates.horizontal_field_range_ut, gates);
+            check_turn_rate(&mut r, q, gates);
+        }
+        Fitted::Deviation(f) => {
+            min_points(&mut r, gates.min_swing_points);
+            let g = f.largest_gap;
+            if !(g.gap_deg <= gates.max_swing_gap_deg) {
+                r.push(Reason::CoverageGap {
+                    gap_deg: g.gap_deg,
+                    from_deg: g.from_deg,
+                    to_deg: g.to_deg,
+                });
+            }
+            if !(f.rms_deg <= gates.max_swing_rms_deg) {
+                r.push(Reason::Inconsistent {
+                    residual: f.rms_deg,
+                    max: gates.max_swing_rms_deg,
+                    unit: ResidualUnit::Degrees,
+                });
+            }
+            check_turn_rate(&mut r, q, gates);
+        }
+    }
+    if r.is_empty() {
+        Verdict::Accepted
+    } else {
+        Verdict::Refused(r)
+    }
+}
+
+/// Corrected field length of a raw sample (for callers that show it).
+pub fn corrected_field_ut(calibration: &IronCalibration, raw_ut: [f64; 3]) -> f64 {
+    norm3(calibration.apply(raw_ut))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sphere_cells_are_equal_and_cover_everything() {
+        let cells = sphere_cells();
+        // Neighbouring dodecahedron vertices are 41.8 degrees apart.
+        for (i, a) in cells.iter().enumerate() {
+            let nearest = cells
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k != i)
+                .map(|(_, b)| a.dot(b).acos().to_degrees())
+                .fold(f64::MAX, f64::min);
+            assert!((nearest - 41.81).abs() < 0.01, "{nearest}");
+        }
+        // Each cell centre falls in its own cell.
+        let dirs: Vec<[f64; 3]> = cells.iter().map(|c| [c[0], c[1], c[2]]).collect();
+        assert_eq!(sphere_coverage(&dirs), 1.0);
+        assert_eq!(sphere_coverage(&dirs[..5]), 0.25);
+        assert_eq!(sphere_coverage(&[[0.0; 3]]), 0.0);
+    }
+
+    #[test]
+    fn coverage_and_gap() {
+        let hs: Vec<f64> = (0..36).map(|i| i as f64 * 10.0 + 5.0).collect();
+        let c = heading_coverage(&hs, 36);
+        assert_eq!((c.sectors_filled, c.coverage_deg), (36, 360.0));
+        assert_eq!(c.largest_gap.gap_deg, 10.0);
+        // Every 5 degrees except between 120 and 215.
+        let part: Vec<f64> = (0..72)
+            .map(|i| i as f64 * 5.0)
+            .filter(|h| !(*h > 120.0 && *h < 215.0))
+            .collect();
+        let c = heading_coverage(&part, 36);
+        // Sectors 0..=12 and 21..=35.
+        assert_eq!(c.sectors_filled, 28);
+        assert_eq!(
+            (c.largest_gap.gap_deg, c.largest_gap.from_deg, c.largest_gap.to_deg),
+            (95.0, 120.0, 215.0)
+        );
+    }
+
+    #[test]
+    fn turn_rate_merges_short_intervals() {
+        // 10 deg/s for 10 s at 10 Hz, with the wrap through north.
+        let s: Vec<(f64, f64)> = (0..=100)
+            .map(|i| (wrap360(350.0 + i as f64), i as f64 * 0.1))
+            .collect();
+        let r = turn_rates_deg_s(&s, 0.5);
+        assert_eq!(r.len(), 20);
+        assert!(r.iter().all(|v| (v - 10.0).abs() < 1e-9), "{r:?}");
+        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0], 0.9), Some(9.0));
+    }
+}

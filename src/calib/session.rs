@@ -1,0 +1,612 @@
+//! A calibration session: the pure state machine behind `compassctl
+//! calibrate start|stop|commit|abort`.
+//!
+//! The daemon feeds it every sample while a calibration runs
+//! ([`CalSession::add_sample`]) and, in swing and three-heading modes, each
+//! known heading as the user enters it ([`CalSession::add_reference`]). It
+//! keeps what the fit needs (near-duplicate samples from a still boat are
+//! dropped: a sample is stored only when its raw field is at least
+//! `min_separation_ut` from the last stored one), refits every few stored
+//! points so that [`CalSession::progress`] stays cheap, and on
+//! [`CalSession::finish`] fits, judges the fit by the [`Gates`] and returns
+//! either an applicable [`CalResult`] or a [`Refusal`] with the reasons.
+//!
+//! Never does I/O or reads a clock: sample times come in as `t_s`.
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use super::ellipsoid::OutlierOptions;
+use super::quality::{
+    assess_deviation, assess_ellipsoid, assess_level, assess_three, percentile, sphere_coverage,
+    turn_rates_deg_s, HeadingCoverage,
+};
+use super::{
+    evaluate, fit_deviation, fit_ellipsoid_with, fit_level, fit_sphere_with, fit_three_headings,
+    heading_of_deg, level_points, wrap180, wrap360, Deviation, Fitted, Gates, IronCalibration,
+    LevelModel, Quality, Reason, Verdict,
+};
+
+/// What kind of calibration the session runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CalMode {
+    /// Turn a full circle (heeling allowed; the tilt is used): horizontal
+    /// hard and soft iron.
+    Level,
+    /// Turn through as many orientations as possible: full 3-D hard and soft
+    /// iron.
+    #[serde(rename = "3d")]
+    ThreeD,
+    /// Compass swing: known headings at several points give the deviation
+    /// curve A..E.
+    Swing,
+    /// The seed's quick procedure: three known headings, level.
+    ThreeHeading,
+}
+
+impl std::fmt::Display for CalMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CalMode::Level => "level",
+            CalMode::ThreeD => "3d",
+            CalMode::Swing => "swing",
+            CalMode::ThreeHeading => "three-heading",
+        })
+    }
+}
+
+/// Session settings (configuration keys, with defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SessionConfig {
+    /// A sample is stored only when its raw field differs from the last
+    /// stored one by at least this much.
+    pub min_separation_ut: f64,
+    /// Stop storing beyond this many points.
+    pub max_points: usize,
+    /// Refit for progress every this many stored points.
+    pub refit_every: usize,
+    /// A reference heading pairs with the samples of the last this many
+    /// seconds.
+    pub reference_window_s: f64,
+    /// ... which must agree within this heading spread (RMS, degrees).
+    pub max_reference_spread_deg: f64,
+    /// Level mode: hard iron only, or hard and soft iron.
+    pub level_model: LevelModel,
+    /// 3-D mode outlier rejection.
+    pub outliers: OutlierOptions,
+    /// Turn rate measured over intervals of at least this length.
+    pub turn_rate_interval_s: f64,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        SessionConfig {
+            min_separation_ut: 0.5,
+            max_points: 5000,
+            refit_every: 20,
+            reference_window_s: 2.0,
+            max_reference_spread_deg: 2.0,
+            level_model: LevelModel::SoftIron,
+            outliers: OutlierOptions::default(),
+            turn_rate_interval_s: 0.5,
+        }
+    }
+}
+
+/// What happened to a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SampleOutcome {
+    /// Stored for the fit.
+    Stored,
+    /// Too close to the last stored sample; dropped.
+    Duplicate,
+    /// The session holds `max_points` already; dropped.
+    Full,
+    /// Kept only for pairing with the next reference heading (swing and
+    /// three-heading modes).
+    Windowed,
+}
+
+/// A sample or reference the session cannot take.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
+pub enum SessionError {
+    #[error("calibration sample at t = {t_s} s: {what} is not finite")]
+    NonFinite { what: String, t_s: f64 },
+    #[error("calibration sample at t = {t_s} s is older than the previous one (t = {last_t_s} s)")]
+    TimeWentBackwards { t_s: f64, last_t_s: f64 },
+    #[error("{mode} calibration does not take reference headings")]
+    NoReferencesInMode { mode: CalMode },
+    #[error("reference heading {known_deg} is not a finite number")]
+    BadReference { known_deg: f64 },
+    #[error("no samples in the last {window_s} s to pair with the reference heading")]
+    NoRecentSamples { window_s: f64 },
+    #[error("heading not steady while taking the reference: spread {spread_deg:.1} deg > {max_deg} deg")]
+    NotSteady { spread_deg: f64, max_deg: f64 },
+    #[error("three-heading calibration takes exactly 3 reference headings; abort to start again")]
+    TooManyReferences,
+}
+
+/// A known heading paired with what the compass read at that moment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Reference {
+    /// The known magnetic heading.
+    pub known_heading_deg: f64,
+    /// Circular mean of the compass heading over the reference window.
+    pub compass_heading_deg: f64,
+    /// Mean raw horizontal field (body x, y) over the window.
+    pub raw_xy_ut: [f64; 2],
+    /// Time of the last sample in the window.
+    pub t_s: f64,
+}
+
+/// Live progress, for the `CAL` stream.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Progress {
+    /// Samples stored.
+    pub points: usize,
+    /// Samples received (stored or not).
+    pub received: usize,
+    /// Reference headings taken.
+    pub references: usize,
+    /// Heading coverage at the last refit, degrees.
+    pub coverage_deg: Option<f64>,
+    /// Sectors filled at the last refit.
+    pub sectors_filled: Option<usize>,
+    /// Sphere coverage (0..1) at the last refit (3-D mode).
+    pub sphere_coverage: Option<f64>,
+    /// RMS residual of the last refit, percent of the field.
+    pub current_fit_error_pct: Option<f64>,
+    /// Field strength of the last refit.
+    pub field_ut: Option<f64>,
+}
+
+/// An accepted calibration: the only thing a session returns that may be
+/// applied.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalResult {
+    pub mode: CalMode,
+    /// Iron calibration (level, 3-D, three-heading); 3-D is scaled to the
+    /// expected field when it is known.
+    pub iron: Option<IronCalibration>,
+    /// Deviation curve (swing).
+    pub deviation: Option<Deviation>,
+    /// The fit itself, for display and persistence.
+    pub fit: Fitted,
+    /// The figures it was judged by.
+    pub quality: Quality,
+}
+
+/// A refused calibration: the reasons and the figures, never a calibration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Refusal {
+    pub mode: CalMode,
+    pub reasons: Vec<Reason>,
+    /// The figures, when a fit could be computed.
+    pub quality: Option<Quality>,
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} calibration refused: ", self.mode)?;
+        for (i, r) in self.reasons.iter().enumerate() {
+            if i > 0 {
+                f.write_str("; ")?;
+            }
+            write!(f, "{r}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for Refusal {}
+
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    raw: [f64; 3],
+    pitch_deg: f64,
+    roll_deg: f64,
+}
+
+/// The calibration session.
+#[derive(Debug, Clone)]
+pub struct CalSession {
+    mode: CalMode,
+    gates: Gates,
+    expected_ut: Option<f64>,
+    expected_dip_deg: Option<f64>,
+    config: SessionConfig,
+    samples: Vec<Sample>,
+    /// (t, heading, raw) of the last `reference_window_s`.
+    recent: VecDeque<(f64, f64, [f64; 3])>,
+    /// (heading, t) thinned to one per `turn_rate_interval_s`, for the turn
+    /// rate.
+    heading_track: Vec<(f64, f64)>,
+    last_track_t: Option<f64>,
+    references: Vec<Reference>,
+    last_t: Option<f64>,
+    received: usize,
+    since_refit: usize,
+    progress: Progress,
+}
+
+impl CalSession {
+    /// A session with default settings. `expected_ut`: the expected total
+    /// field strength (World Magnetic Model), when known.
+    pub fn new(mode: CalMode, gates: Gates, expected_ut: Option<f64>) -> Self {
+        Self::with_config(mode, gates, expected_ut, SessionConfig::default())
+    }
+
+    /// A session with explicit settings.
+    pub fn with_config(
+        mode: CalMode,
+        gates: Gates,
+        expected_ut: Option<f64>,
+        config: SessionConfig,
+    ) -> Self {
+        CalSession {
+            mode,
+            gates,
+            expected_ut: expected_ut.filter(|e| e.is_finite() && *e > 0.0),
+            expected_dip_deg: None,
+            config,
+            samples: Vec::new(),
+            recent: VecDeque::new(),
+            heading_track: Vec::new(),
+            last_track_t: None,
+            references: Vec::new(),
+            last_t: None,
+            received: 0,
+            since_refit: 0,
+            progress: Progress::default(),
+        }
+    }
+
+    /// Also give the expected dip (inclination), so that level and
+    /// three-heading fits can compare their horizontal field with
+    /// `expected cos(dip)`.
+    pub fn with_expected_dip_deg(mut self, dip_deg: f64) -> Self {
+        self.expected_dip_deg = Some(dip_deg).filter(|d| d.is_finite());
+        self
+    }
+
+    pub fn mode(&self) -> CalMode {
+        self.mode
+    }
+
+    /// Raw stored samples (body frame), e.g. for a plot of raw and corrected
+    /// points.
+    pub fn raw_points(&self) -> Vec<[f64; 3]> {
+        self.samples.iter().map(|s| s.raw).collect()
+    }
+
+    /// Reference headings taken so far.
+    pub fn references(&self) -> &[Reference] {
+        &self.references
+    }
+
+    fn expected_horizontal_ut(&self) -> Option<f64> {
+        Some(self.expected_ut? * self.expected_dip_deg?.to_radians().cos())
+    }
+
+    /// Feed one sample: raw body-frame field, Euler pitch and roll (degrees;
+    /// non-finite = unknown, accepted in 3-D mode only), the compass heading
+    /// the daemon shows now (degrees; non-finite = unknown), and its time.
+    pub fn add_sample(
+        &mut self,
+        raw_body_ut: [f64; 3],
+        pitch_deg: f64,
+        roll_deg: f64,
+        heading_deg_now: f64,
+        t_s: f64,
+    ) -> Result<SampleOutcome, SessionError> {
+        if !t_s.is_finite() {
+            return Err(SessionError::NonFinite {
+                what: "time".to_string(),
+                t_s,
+            });
+        }
+        if !raw_body_ut.iter().all(|v| v.is_finite()) {
+            return Err(SessionError::NonFinite {
+                what: "raw field".to_string(),
+                t_s,
+            });
+        }
+        let tilt_known = pitch_deg.is_finite() && roll_deg.is_finite();
+        if !tilt_known && self.mode != CalMode::ThreeD {
+            return Err(SessionError::NonFinite {
+                what: "tilt".to_string(),
+                t_s,
+            });
+        }
+        if let Some(last) = self.last_t {
+            if t_s < last {
+                return Err(SessionError::TimeWentBackwards {
+                    t_s,
+                    last_t_s: last,
+                });
+            }
+        }
+        self.last_t = Some(t_s);
+        self.received += 1;
+        if heading_deg_now.is_finite() {
+            let due = self
+                .last_track_t
+                .is_none_or(|t0| t_s - t0 >= self.config.turn_rate_interval_s);
+            if due && self.heading_track.len() < 1_000_000 {
+                self.heading_track.push((heading_deg_now, t_s));
+                self.last_track_t = Some(t_s);
+            }
+        }
+        self.recent.push_back((t_s, heading_deg_now, raw_body_ut));
+        while let Some(&(t0, _, _)) = self.recent.front() {
+            if t_s - t0 > self.config.reference_window_s {
+                self.recent.pop_front();
+            } else {
+                break;
+            }
+        }
+        if matches!(self.mode, CalMode::Swing | CalMode::ThreeHeading) {
+            return Ok(SampleOutcome::Windowed);
+        }
+        if let Some(last) = self.samples.last() {
+            let d = ((raw_body_ut[0] - last.raw[0]).powi(2)
+                + (raw_body_ut[1] - last.raw[1]).powi(2)
+                + (raw_body_ut[2] - last.raw[2]).powi(2))
+            .sqrt();
+            if d < self.config.min_separation_ut {
+                return Ok(SampleOutcome::Duplicate);
+            }
+        }
+        if self.samples.len() >= self.config.max_points {
+            return Ok(SampleOutcome::Full);
+        }
+        self.samples.push(Sample {
+            raw: raw_body_ut,
+            pitch_deg: if tilt_known { pitch_deg } else { f64::NAN },
+            roll_deg: if tilt_known { roll_deg } else { f64::NAN },
+        });
+        self.since_refit += 1;
+        if self.since_refit >= self.config.refit_every.max(1) {
+            self.since_refit = 0;
+            self.refit();
+        }
+        Ok(SampleOutcome::Stored)
+    }
+
+    /// Enter a known magnetic heading (swing and three-heading modes). It
+    /// pairs with the samples of the last `reference_window_s`, whose headings
+    /// must agree within `max_reference_spread_deg`.
+    pub fn add_reference(&mut self, known_heading_deg: f64) -> Result<Reference, SessionError> {
+        if !matches!(self.mode, CalMode::Swing | CalMode::ThreeHeading) {
+            return Err(SessionError::NoReferencesInMode { mode: self.mode });
+        }
+        if !known_heading_deg.is_finite() {
+            return Err(SessionError::BadReference {
+                known_deg: known_heading_deg,
+            });
+        }
+        if self.mode == CalMode::ThreeHeading && self.references.len() >= 3 {
+            return Err(SessionError::TooManyReferences);
+        }
+        let window_s = self.config.reference_window_s;
+        let Some(&(t_last, _, _)) = self.recent.back() else {
+            return Err(SessionError::NoRecentSamples { window_s });
+        };
+        let headings: Vec<f64> = self
+            .recent
+            .iter()
+            .map(|r| r.1)
+            .filter(|h| h.is_finite())
+            .collect();
+        let (mut sx, mut sy, mut raw_x, mut raw_y) = (0.0, 0.0, 0.0, 0.0);
+        for h in &headings {
+            let r = h.to_radians();
+            sx += r.cos();
+            sy += r.sin();
+        }
+        for r in &self.recent {
+            raw_x += r.2[0];
+            raw_y += r.2[1];
+        }
+        let n_raw = self.recent.len() as f64;
+        let compass = if headings.is_empty() {
+            f64::NAN
+        } else {
+            wrap360(sy.atan2(sx).to_degrees())
+        };
+        if self.mode == CalMode::Swing && headings.is_empty() {
+            return Err(SessionError::NoRecentSamples { window_s });
+        }
+        let spread = super::rms(headings.iter().map(|h| wrap180(h - compass)));
+        if headings.len() > 1 && spread > self.config.max_reference_spread_deg {
+            return Err(SessionError::NotSteady {
+                spread_deg: spread,
+                max_deg: self.config.max_reference_spread_deg,
+            });
+        }
+        let reference = Reference {
+            known_heading_deg: wrap360(known_heading_deg),
+            compass_heading_deg: compass,
+            raw_xy_ut: [raw_x / n_raw, raw_y / n_raw],
+            t_s: t_last,
+        };
+        self.references.push(reference);
+        Ok(reference)
+    }
+
+    /// Live progress (updated at every refit; counts are current).
+    pub fn progress(&self) -> Progress {
+        Progress {
+            points: self.samples.len(),
+            received: self.received,
+            references: self.references.len(),
+            ..self.progress.clone()
+        }
+    }
+
+    fn tilts(&self) -> Vec<(f64, f64)> {
+        self.samples
+            .iter()
+            .map(|s| (s.pitch_deg, s.roll_deg))
+            .collect()
+    }
+
+    fn tilt_known(&self) -> bool {
+        self.samples
+            .iter()
+            .all(|s| s.pitch_deg.is_finite() && s.roll_deg.is_finite())
+    }
+
+    fn coverage_into_progress(&mut self, c: &HeadingCoverage) {
+        self.progress.coverage_deg = Some(c.coverage_deg);
+        self.progress.sectors_filled = Some(c.sectors_filled);
+    }
+
+    /// Quick refit for progress: level fit, or a sphere fit in 3-D mode
+    /// (cheaper and steadier than the ellipsoid while coverage grows).
+    fn refit(&mut self) {
+        let raw = self.raw_points();
+        match self.mode {
+            CalMode::Level => {
+                let tilt = self.tilts();
+                if let Ok(fit) = fit_level(&raw, Some(&tilt), self.config.level_model) {
+                    self.progress.current_fit_error_pct = Some(fit.residual_pct);
+                    self.progress.field_ut = Some(fit.horizontal_field_ut);
+                    if let Ok(level) = level_points(&raw, &tilt, &fit.calibration) {
+                        let hs: Vec<f64> =
+                            level.iter().map(|v| heading_of_deg(v[0], v[1])).collect();
+                        let c = super::quality::heading_coverage(&hs, self.gates.heading_sectors);
+                        self.coverage_into_progress(&c);
+                    }
+                }
+            }
+            CalMode::ThreeD => {
+                if let Ok(fit) = fit_sphere_with(&raw, &OutlierOptions::NONE) {
+                    self.progress.current_fit_error_pct = Some(fit.residual_pct);
+                    self.progress.field_ut = Some(fit.radius_ut);
+                    let dirs: Vec<[f64; 3]> =
+                        raw.iter().map(|h| fit.calibration.apply(*h)).collect();
+                    self.progress.sphere_coverage = Some(sphere_coverage(&dirs));
+                }
+            }
+            CalMode::Swing | CalMode::ThreeHeading => {}
+        }
+    }
+
+    fn turn_rate(&self) -> Option<f64> {
+        let rates = turn_rates_deg_s(&self.heading_track, self.config.turn_rate_interval_s);
+        percentile(&rates, 0.9)
+    }
+
+    fn refuse(&self, reasons: Vec<Reason>, quality: Option<Quality>) -> Refusal {
+        Refusal {
+            mode: self.mode,
+            reasons,
+            quality,
+        }
+    }
+
+    /// Fit, judge and return the calibration, or the reasons it is refused.
+    /// The session stays usable: after a refusal, more samples can be added
+    /// and `finish` called again.
+    pub fn finish(&self) -> Result<CalResult, Refusal> {
+        let sectors = self.gates.heading_sectors;
+        let (fit, mut quality) = match self.mode {
+            CalMode::Level => {
+                let raw = self.raw_points();
+                let tilt = self.tilts();
+                let min = self.gates.min_points_level;
+                let fit = fit_level(&raw, Some(&tilt), self.config.level_model)
+                    .map_err(|e| self.refuse(too_few_and(raw.len(), min, e), None))?;
+                let q = assess_level(
+                    &fit,
+                    &raw,
+                    Some(&tilt),
+                    self.expected_horizontal_ut(),
+                    sectors,
+                );
+                (Fitted::Level(fit), q)
+            }
+            CalMode::ThreeD => {
+                let raw = self.raw_points();
+                let min = self.gates.min_points_3d;
+                let fit = fit_ellipsoid_with(&raw, &self.config.outliers)
+                    .map_err(|e| self.refuse(too_few_and(raw.len(), min, e), None))?;
+                let tilt = self.tilts();
+                let tilt = self.tilt_known().then_some(tilt.as_slice());
+                let q = assess_ellipsoid(&fit, &raw, tilt, self.expected_ut, sectors);
+                (Fitted::Ellipsoid(fit), q)
+            }
+            CalMode::Swing => {
+                let pts: Vec<(f64, f64)> = self
+                    .references
+                    .iter()
+                    .map(|r| (r.compass_heading_deg, r.known_heading_deg))
+                    .collect();
+                let min = self.gates.min_swing_points;
+                let fit = fit_deviation(&pts)
+                    .map_err(|e| self.refuse(too_few_and(pts.len(), min, e), None))?;
+                let hs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+                let q = assess_deviation(&fit, &hs, sectors);
+                (Fitted::Deviation(fit), q)
+            }
+            CalMode::ThreeHeading => {
+                let n = self.references.len();
+                if n < 3 {
+                    return Err(
+                        self.refuse(vec![Reason::TooFewPoints { points: n, min: 3 }], None)
+                    );
+                }
+                let r = &self.references;
+                let fit = fit_three_headings([
+                    (r[0].raw_xy_ut, r[0].known_heading_deg),
+                    (r[1].raw_xy_ut, r[1].known_heading_deg),
+                    (r[2].raw_xy_ut, r[2].known_heading_deg),
+                ])
+                .map_err(|e| self.refuse(vec![Reason::FitFailed(e)], None))?;
+                let q = assess_three(&fit, self.expected_horizontal_ut());
+                (Fitted::ThreeHeading(fit), q)
+            }
+        };
+        if self.mode != CalMode::ThreeD {
+            quality.turn_rate_deg_s = self.turn_rate();
+        }
+        match evaluate(&fit, &quality, &self.gates) {
+            Verdict::Refused(reasons) => Err(self.refuse(reasons, Some(quality))),
+            Verdict::Accepted => {
+                let mut fit = fit;
+                if let (Fitted::Ellipsoid(f), Some(e)) = (&mut fit, self.expected_ut) {
+                    f.scale_to(e)
+                        .map_err(|err| self.refuse(vec![Reason::FitFailed(err)], None))?;
+                }
+                let iron = fit.calibration();
+                let deviation = match &fit {
+                    Fitted::Deviation(d) => Some(d.coeffs),
+                    _ => None,
+                };
+                Ok(CalResult {
+                    mode: self.mode,
+                    iron,
+                    deviation,
+                    fit,
+                    quality,
+                })
+            }
+        }
+    }
+}
+
+/// A fit error, preceded by "too few points" when that is the cause a person
+/// should hear first.
+fn too_few_and(points: usize, min: usize, e: super::FitError) -> Vec<Reason> {
+    let mut v = Vec::new();
+    if points < min {
+        v.push(Reason::TooFewPoints { points, min });
+    }
+    v.push(Reason::FitFailed(e));
+    v
+}
