@@ -35,7 +35,7 @@ use super::{
 
 /// Below this RMS spread of the vertical direction (degrees) the vertical
 /// offset is not observable from a level turn and is left at 0.
-pub const MIN_TILT_SPREAD_FOR_Z_DEG: f64 = 3.0;
+pub const MIN_TILT_SPREAD_FOR_Z_DEG: f64 = 1.0;
 
 /// Which level model to fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,7 +66,7 @@ pub struct LevelFit {
     pub residual_pct: f64,
     /// Number of points fitted.
     pub points: usize,
-    /// Scaled condition number of the fit (1 = ideal).
+    /// Scaled condition number of the horizontal parameters (1 = ideal).
     pub condition_number: f64,
 }
 
@@ -289,6 +289,25 @@ pub fn fit_level(
         rms_residual_ut: rms_h,
         residual_pct: 100.0 * rms_h / h,
         points: n,
-        condition_number: scaled_condition(&out.jtj),
+        condition_number: horizontal_condition(&out.jtj, soft, z),
     })
+}
+
+/// Condition number of the horizontal parameters only (offset x, y, the
+/// soft-iron shape, the horizontal field). The vertical offset and field are
+/// left out: with little tilt variation they are weakly determined, which
+/// matters only at tilts beyond those seen during the turn, and must not
+/// refuse a horizontal calibration that is itself sound.
+fn horizontal_condition(jtj: &nalgebra::DMatrix<f64>, soft: bool, z: bool) -> f64 {
+    let mut idx = vec![0, 1];
+    let mut i = if z { 3 } else { 2 };
+    if soft {
+        idx.push(i);
+        idx.push(i + 1);
+        i += 2;
+    }
+    idx.push(i);
+    let n = idx.len();
+    let sub = nalgebra::DMatrix::from_fn(n, n, |r, c| jtj[(idx[r], idx[c])]);
+    scaled_condition(&sub)
 }

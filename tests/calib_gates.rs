@@ -1,0 +1,537 @@
+//! Every gate refuses what it should, with the reason in words; a refused fit
+//! is never handed out as a calibration; the calibration session collects,
+//! decimates, reports progress and finishes as specified.
+
+use compassd::calib::quality::{assess_ellipsoid, assess_level, assess_sphere};
+use compassd::calib::session::{SampleOutcome, SessionConfig, SessionError};
+use compassd::calib::*;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{rngs::SmallRng, Rng, SeedableRng};
+
+const F_UT: f64 = 50.0;
+const DIP_DEG: f64 = 65.0;
+
+fn body_field(f_ut: f64, heading_deg: f64, pitch_deg: f64, roll_deg: f64) -> Vector3<f64> {
+    let dip = DIP_DEG.to_radians();
+    let n = Vector3::new(f_ut * dip.cos(), 0.0, f_ut * dip.sin());
+    let c_nb = Rotation3::from_axis_angle(&Vector3::z_axis(), heading_deg.to_radians())
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), pitch_deg.to_radians())
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), roll_deg.to_radians());
+    c_nb.inverse() * n
+}
+
+fn b_true() -> Vector3<f64> {
+    Vector3::new(30.0, -20.0, 12.0)
+}
+
+fn raw(s: &Matrix3<f64>, m: Vector3<f64>) -> [f64; 3] {
+    let h = b_true() + s * m;
+    [h[0], h[1], h[2]]
+}
+
+fn level_raw(headings: &[f64]) -> Vec<[f64; 3]> {
+    headings
+        .iter()
+        .map(|h| raw(&Matrix3::identity(), body_field(F_UT, *h, 0.0, 0.0)))
+        .collect()
+}
+
+fn judge_level(raws: &[[f64; 3]], expected_h: Option<f64>) -> Verdict {
+    let gates = Gates::default();
+    let fit = fit_level(raws, None, LevelModel::SoftIron).unwrap();
+    let q = assess_level(&fit, raws, None, expected_h, gates.heading_sectors);
+    evaluate(&Fitted::Level(fit), &q, &gates)
+}
+
+fn reasons(v: &Verdict) -> Vec<String> {
+    match v {
+        Verdict::Accepted => Vec::new(),
+        Verdict::Refused(r) => r.iter().map(|r| r.to_string()).collect(),
+    }
+}
+
+fn directions(n: usize, rng: &mut SmallRng, f_ut: f64) -> Vec<Vector3<f64>> {
+    (0..n)
+        .map(|_| loop {
+            let v = Vector3::new(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+            );
+            let n2: f64 = v.norm_squared();
+            if n2 > 0.01 && n2 <= 1.0 {
+                break v / n2.sqrt() * f_ut;
+            }
+        })
+        .collect()
+}
+
+fn judge_ellipsoid(pts: &[[f64; 3]], tilt: Option<&[(f64, f64)]>, expected: Option<f64>) -> Verdict {
+    let gates = Gates::default();
+    let fit = fit_ellipsoid(pts).unwrap();
+    let q = assess_ellipsoid(&fit, pts, tilt, expected, gates.heading_sectors);
+    evaluate(&Fitted::Ellipsoid(fit), &q, &gates)
+}
+
+// ---------------------------------------------------------------- level gates
+
+#[test]
+fn a_good_level_turn_is_accepted() {
+    let hs: Vec<f64> = (0..72).map(|i| i as f64 * 5.0).collect();
+    let h_ut = F_UT * DIP_DEG.to_radians().cos();
+    assert_eq!(judge_level(&level_raw(&hs), Some(h_ut)), Verdict::Accepted);
+}
+
+#[test]
+fn too_few_points() {
+    let hs: Vec<f64> = (0..12).map(|i| i as f64 * 30.0).collect();
+    let r = reasons(&judge_level(&level_raw(&hs), None));
+    assert_eq!(
+        r,
+        vec![
+            "too few points: 12 < 30",
+            "heading coverage too small: 120 deg < 300 deg"
+        ]
+    );
+}
+
+#[test]
+fn gap_in_heading_coverage() {
+    let hs: Vec<f64> = (0..72)
+        .map(|i| i as f64 * 5.0)
+        .filter(|h| !(*h > 120.0 && *h < 215.0))
+        .collect();
+    let r = reasons(&judge_level(&level_raw(&hs), None));
+    assert_eq!(
+        r,
+        vec![
+            "heading coverage too small: 280 deg < 300 deg",
+            "gap in heading coverage: 95 deg between 120 and 215 deg",
+        ]
+    );
+}
+
+#[test]
+fn inconsistent_residual() {
+    // Radii alternating 4.2 % either side of the mean: by symmetry the fit
+    // keeps the centre and mean radius, and the RMS residual is 4.2 %.
+    let h_ut = 21.0;
+    let pts: Vec<[f64; 2]> = (0..72)
+        .map(|i| {
+            let a = (i as f64 * 5.0).to_radians();
+            let r = h_ut * (1.0 + if i % 2 == 0 { 0.042 } else { -0.042 });
+            [30.0 + r * a.cos(), -20.0 - r * a.sin()]
+        })
+        .collect();
+    let c = fit_circle(&pts).unwrap();
+    assert!((c.radius_ut - h_ut).abs() < 1e-9 && (c.centre_ut[0] - 30.0).abs() < 1e-9);
+    let raws: Vec<[f64; 3]> = pts.iter().map(|p| [p[0], p[1], 40.0]).collect();
+    let gates = Gates::default();
+    let fit = fit_level(&raws, None, LevelModel::HardIron).unwrap();
+    let q = assess_level(&fit, &raws, None, None, 36);
+    let r = reasons(&evaluate(&Fitted::Level(fit), &q, &gates));
+    assert_eq!(r, vec!["inconsistent: residual 4.2 % > 2 %"]);
+}
+
+#[test]
+fn horizontal_field_against_expected() {
+    let hs: Vec<f64> = (0..72).map(|i| i as f64 * 5.0).collect();
+    let h_ut = F_UT * DIP_DEG.to_radians().cos(); // 21.13 uT
+    let r = reasons(&judge_level(&level_raw(&hs), Some(h_ut * 1.25)));
+    assert_eq!(r, vec!["field differs from expected: 21.1 uT vs 26.4 uT (20 % > 15 %)"]);
+    // A horizontal field of 2 uT (near the magnetic pole) is out of range.
+    let tiny: Vec<[f64; 3]> = hs
+        .iter()
+        .map(|h| raw(&Matrix3::identity(), body_field(F_UT * 2.0 / h_ut, *h, 0.0, 0.0)))
+        .collect();
+    assert_eq!(
+        reasons(&judge_level(&tiny, None)),
+        vec!["field out of range: 2 uT not in 5..100 uT"]
+    );
+}
+
+#[test]
+fn level_soft_iron_out_of_range() {
+    // An ellipse with axes 2.2 : 1 needs a correction diagonal beyond 0.5..2
+    // once scaled to det 1 (sqrt(2.2) = 1.48 either way is inside, so use a
+    // 5 : 1 ellipse: diagonal sqrt(5) = 2.24).
+    let hs: Vec<f64> = (0..72).map(|i| i as f64 * 5.0).collect();
+    let s = Matrix3::new(1.0 / 5f64.sqrt(), 0.0, 0.0, 0.0, 5f64.sqrt(), 0.0, 0.0, 0.0, 1.0);
+    let raws: Vec<[f64; 3]> = hs
+        .iter()
+        .map(|h| raw(&s, body_field(F_UT, *h, 0.0, 0.0)))
+        .collect();
+    assert_eq!(
+        reasons(&judge_level(&raws, None)),
+        vec!["soft-iron matrix out of range: diagonal 2.24 not in 0.5..2"]
+    );
+}
+
+// ---------------------------------------------------------------- 3-D gates
+
+#[test]
+fn a_good_3d_calibration_is_accepted() {
+    let mut rng = SmallRng::seed_from_u64(1);
+    let s = Matrix3::new(1.05, 0.03, 0.0, 0.03, 0.95, 0.02, 0.0, 0.02, 1.0);
+    let pts: Vec<[f64; 3]> = directions(300, &mut rng, F_UT)
+        .into_iter()
+        .map(|m| raw(&s, m))
+        .collect();
+    assert_eq!(judge_ellipsoid(&pts, None, Some(F_UT)), Verdict::Accepted);
+}
+
+#[test]
+fn field_out_of_range() {
+    let mut rng = SmallRng::seed_from_u64(2);
+    let pts: Vec<[f64; 3]> = directions(300, &mut rng, 140.0)
+        .into_iter()
+        .map(|m| raw(&Matrix3::identity(), m))
+        .collect();
+    assert_eq!(
+        reasons(&judge_ellipsoid(&pts, None, None)),
+        vec!["field out of range: 140 uT not in 15..100 uT"]
+    );
+    let gates = Gates::default();
+    let fit = fit_sphere(&pts).unwrap();
+    let q = assess_sphere(&fit, &pts, None, Some(F_UT), 36);
+    assert_eq!(
+        reasons(&evaluate(&Fitted::Sphere(fit), &q, &gates)),
+        vec![
+            "field out of range: 140 uT not in 15..100 uT",
+            "field differs from expected: 140.0 uT vs 50.0 uT (180 % > 15 %)",
+        ]
+    );
+}
+
+#[test]
+fn a_band_of_orientations_is_ill_conditioned() {
+    // A boat that cannot roll: headings all round, pitch and roll within
+    // 15 degrees. The ellipsoid is not determined.
+    let mut rng = SmallRng::seed_from_u64(3);
+    let s = Matrix3::new(1.05, 0.03, 0.0, 0.03, 0.95, 0.02, 0.0, 0.02, 1.0);
+    let pts: Vec<[f64; 3]> = (0..600)
+        .map(|_| {
+            let m = body_field(
+                F_UT,
+                rng.gen_range(0.0..360.0),
+                rng.gen_range(-15.0..15.0),
+                rng.gen_range(-15.0..15.0),
+            );
+            raw(&s, m)
+        })
+        .collect();
+    let r = reasons(&judge_ellipsoid(&pts, None, None));
+    assert_eq!(r.len(), 2, "{r:?}");
+    assert!(r[0].starts_with("too little of the sphere covered: "), "{r:?}");
+    assert!(r[0].ends_with(" % < 60 %"), "{r:?}");
+    assert!(r[1].starts_with("ill-conditioned: condition number "), "{r:?}");
+    assert!(r[1].ends_with(" > 100"), "{r:?}");
+}
+
+#[test]
+fn soft_iron_out_of_range_3d() {
+    let mut rng = SmallRng::seed_from_u64(4);
+    let s = Matrix3::new(0.4, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.5);
+    let pts: Vec<[f64; 3]> = directions(400, &mut rng, F_UT)
+        .into_iter()
+        .map(|m| raw(&s, m))
+        .collect();
+    assert_eq!(
+        reasons(&judge_ellipsoid(&pts, None, None)),
+        vec!["soft-iron matrix out of range: diagonal 2.50 not in 0.5..2"]
+    );
+    // Strong cross-coupling: off-diagonal 0.45 after scaling to det 1.
+    let s: Matrix3<f64> = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.5, 1.0);
+    let w = s.try_inverse().unwrap() * s.determinant().cbrt();
+    let pts: Vec<[f64; 3]> = directions(400, &mut rng, F_UT)
+        .into_iter()
+        .map(|m| raw(&s, m))
+        .collect();
+    assert_eq!(
+        reasons(&judge_ellipsoid(&pts, None, None)),
+        vec![format!("soft-iron matrix out of range: off-diagonal {:.2} > 0.3", w[(1, 2)].abs())]
+    );
+}
+
+#[test]
+fn inconsistent_dip() {
+    // Tilt known but wrong by up to 10 degrees: the dip of the corrected,
+    // levelled field scatters.
+    let mut rng = SmallRng::seed_from_u64(5);
+    let mut pts = Vec::new();
+    let mut tilt = Vec::new();
+    for _ in 0..400 {
+        let (h, p, r) = (
+            rng.gen_range(0.0..360.0),
+            rng.gen_range(-80.0..80.0),
+            rng.gen_range(-180.0..180.0),
+        );
+        pts.push(raw(&Matrix3::identity(), body_field(F_UT, h, p, r)));
+        tilt.push((p + rng.gen_range(-10.0..10.0), r + rng.gen_range(-10.0..10.0)));
+    }
+    let r = reasons(&judge_ellipsoid(&pts, Some(&tilt), None));
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert!(r[0].starts_with("inconsistent dip: spread ") && r[0].ends_with(" deg > 3 deg"));
+    // With the true tilt the same data passes.
+    let true_tilt: Vec<(f64, f64)> = {
+        let mut rng = SmallRng::seed_from_u64(5);
+        (0..400)
+            .map(|_| {
+                let _h: f64 = rng.gen_range(0.0..360.0);
+                let t = (rng.gen_range(-80.0..80.0), rng.gen_range(-180.0..180.0));
+                let _: f64 = rng.gen_range(-10.0..10.0);
+                let _: f64 = rng.gen_range(-10.0..10.0);
+                t
+            })
+            .collect()
+    };
+    assert_eq!(judge_ellipsoid(&pts, Some(&true_tilt), None), Verdict::Accepted);
+}
+
+// ---------------------------------------------------------------- sessions
+
+fn level_session_turn(rate_deg_s: f64, seconds: f64) -> CalSession {
+    let mut s = CalSession::new(CalMode::Level, Gates::default(), Some(F_UT))
+        .with_expected_dip_deg(DIP_DEG);
+    let n = (seconds * 10.0) as usize;
+    for i in 0..n {
+        let t = i as f64 * 0.1;
+        let h = (rate_deg_s * t).rem_euclid(360.0);
+        let roll = 6.0 + 3.0 * (t * 0.9).sin();
+        let pitch = 3.0 * (t * 1.3).cos();
+        let m = raw(&Matrix3::identity(), body_field(F_UT, h, pitch, roll));
+        s.add_sample(m, pitch, roll, h, t).unwrap();
+    }
+    s
+}
+
+#[test]
+fn level_session_accepts_a_steady_turn_and_recovers_the_offset() {
+    let s = level_session_turn(8.0, 50.0);
+    let p = s.progress();
+    assert_eq!(p.received, 500);
+    assert!(p.points > 100 && p.points < 500, "decimated: {}", p.points);
+    assert!(p.coverage_deg.unwrap() >= 350.0, "{p:?}");
+    assert!(p.current_fit_error_pct.unwrap() < 1e-6);
+    let res = s.finish().unwrap();
+    let iron = res.iron.unwrap();
+    for k in 0..3 {
+        assert!((iron.offset_ut[k] - b_true()[k]).abs() < 1e-8, "{iron:?}");
+    }
+    assert!(res.deviation.is_none());
+    assert!(res.quality.turn_rate_deg_s.unwrap() > 7.9);
+}
+
+#[test]
+fn turned_too_fast() {
+    let s = level_session_turn(45.0, 16.0);
+    let refusal = s.finish().unwrap_err();
+    let r: Vec<String> = refusal.reasons.iter().map(|r| r.to_string()).collect();
+    assert_eq!(r, vec!["turned too fast: 45.0 deg/s > 30 deg/s"]);
+    assert_eq!(
+        refusal.to_string(),
+        "level calibration refused: turned too fast: 45.0 deg/s > 30 deg/s"
+    );
+}
+
+#[test]
+fn a_still_boat_stores_one_point_and_is_refused() {
+    let mut s = CalSession::new(CalMode::Level, Gates::default(), None);
+    let m = raw(&Matrix3::identity(), body_field(F_UT, 40.0, 0.0, 0.0));
+    let mut stored = 0;
+    for i in 0..10_000 {
+        if s.add_sample(m, 0.0, 0.0, 40.0, i as f64 * 0.1).unwrap() == SampleOutcome::Stored {
+            stored += 1;
+        }
+    }
+    assert_eq!(stored, 1);
+    assert_eq!(s.progress().points, 1);
+    let refusal = s.finish().unwrap_err();
+    assert_eq!(refusal.reasons[0].to_string(), "too few points: 1 < 30");
+    assert!(refusal.quality.is_none());
+}
+
+#[test]
+fn session_3d_scales_to_the_expected_field() {
+    let mut rng = SmallRng::seed_from_u64(6);
+    let s3 = Matrix3::new(1.05, 0.03, 0.0, 0.03, 0.95, 0.02, 0.0, 0.02, 1.0);
+    let mut s = CalSession::new(CalMode::ThreeD, Gates::default(), Some(48.0));
+    let pts: Vec<[f64; 3]> = directions(400, &mut rng, 48.0)
+        .into_iter()
+        .map(|m| raw(&s3, m))
+        .collect();
+    for (i, p) in pts.iter().enumerate() {
+        s.add_sample(*p, f64::NAN, f64::NAN, f64::NAN, i as f64 * 0.05)
+            .unwrap();
+    }
+    assert!(s.progress().sphere_coverage.unwrap() > 0.99);
+    let res = s.finish().unwrap();
+    let iron = res.iron.unwrap();
+    for p in &pts {
+        let m = Vector3::from(iron.apply(*p));
+        assert!((m.norm() - 48.0).abs() < 1e-8);
+    }
+    let w_true = s3.try_inverse().unwrap();
+    assert!((iron.matrix3() - w_true).abs().max() < 1e-9);
+}
+
+#[test]
+fn swing_session_recovers_the_deviation_curve() {
+    let d = Deviation {
+        a_deg: 0.5,
+        b_deg: 2.0,
+        c_deg: -1.5,
+        d_deg: 0.7,
+        e_deg: 0.3,
+    };
+    let mut s = CalSession::new(CalMode::Swing, Gates::default(), None);
+    let mut t = 0.0;
+    for k in 0..8 {
+        let compass = k as f64 * 45.0 + 3.0;
+        for _ in 0..25 {
+            let out = s
+                .add_sample([20.0, 0.0, 40.0], 0.0, 0.0, compass, t)
+                .unwrap();
+            assert_eq!(out, SampleOutcome::Windowed);
+            t += 0.1;
+        }
+        let r = s.add_reference(compass + d.at(compass)).unwrap();
+        assert!((r.compass_heading_deg - compass).abs() < 1e-9);
+        // Motor to the next heading (quick turn, no reference taken).
+        t += 30.0;
+    }
+    assert_eq!(s.progress().references, 8);
+    let res = s.finish().unwrap();
+    let c = res.deviation.unwrap();
+    assert!((c.b_deg - 2.0).abs() < 1e-9 && (c.d_deg - 0.7).abs() < 1e-9, "{c:?}");
+    assert!(res.iron.is_none());
+    // A reference taken while still turning is refused.
+    let mut s = CalSession::new(CalMode::Swing, Gates::default(), None);
+    for i in 0..20 {
+        s.add_sample([20.0, 0.0, 40.0], 0.0, 0.0, i as f64 * 1.0, i as f64 * 0.1)
+            .unwrap();
+    }
+    assert!(matches!(
+        s.add_reference(10.0),
+        Err(SessionError::NotSteady { .. })
+    ));
+}
+
+#[test]
+fn swing_gates() {
+    let mut s = CalSession::new(CalMode::Swing, Gates::default(), None);
+    let mut t = 0.0;
+    let mut take = |s: &mut CalSession, compass: f64, known: f64| {
+        for _ in 0..10 {
+            s.add_sample([20.0, 0.0, 40.0], 0.0, 0.0, compass, t).unwrap();
+            t += 0.1;
+        }
+        t += 20.0;
+        s.add_reference(known).unwrap();
+    };
+    for k in 0..6 {
+        let h = k as f64 * 60.0;
+        take(&mut s, h, h + if k % 2 == 0 { 3.0 } else { -3.0 });
+    }
+    let r: Vec<String> = s
+        .finish()
+        .unwrap_err()
+        .reasons
+        .iter()
+        .map(|r| r.to_string())
+        .collect();
+    assert_eq!(r[0], "too few points: 6 < 8");
+    // Two more, and the alternating +-3 deg sightings are inconsistent with
+    // any smooth curve.
+    take(&mut s, 30.0, 33.0);
+    take(&mut s, 210.0, 207.0);
+    let r: Vec<String> = s
+        .finish()
+        .unwrap_err()
+        .reasons
+        .iter()
+        .map(|r| r.to_string())
+        .collect();
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert!(r[0].starts_with("inconsistent: residual ") && r[0].ends_with(" deg > 1.5 deg"));
+}
+
+#[test]
+fn three_heading_session() {
+    let gates = Gates::default();
+    let mut s = CalSession::new(CalMode::ThreeHeading, gates.clone(), None);
+    let mut t = 0.0;
+    for h in [10.0, 130.0, 250.0] {
+        let m = raw(&Matrix3::identity(), body_field(F_UT, h, 0.0, 0.0));
+        for _ in 0..10 {
+            s.add_sample(m, 0.0, 0.0, h, t).unwrap();
+            t += 0.1;
+        }
+        t += 60.0;
+        s.add_reference(h).unwrap();
+    }
+    assert!(matches!(s.add_reference(0.0), Err(SessionError::TooManyReferences)));
+    let iron = s.finish().unwrap().iron.unwrap();
+    assert!((iron.offset_ut[0] - 30.0).abs() < 1e-9 && (iron.offset_ut[1] + 20.0).abs() < 1e-9);
+    // Three headings bunched on one side: refused with the gap.
+    let mut s = CalSession::new(CalMode::ThreeHeading, gates, None);
+    for (i, h) in [0.0, 60.0, 120.0].iter().enumerate() {
+        let m = raw(&Matrix3::identity(), body_field(F_UT, *h, 0.0, 0.0));
+        s.add_sample(m, 0.0, 0.0, *h, i as f64 * 100.0).unwrap();
+        s.add_reference(*h).unwrap();
+    }
+    let r: Vec<String> = s
+        .finish()
+        .unwrap_err()
+        .reasons
+        .iter()
+        .map(|r| r.to_string())
+        .collect();
+    assert_eq!(r, vec!["gap in heading coverage: 240 deg between 120 and 0 deg"]);
+}
+
+#[test]
+fn session_input_errors() {
+    let mut s = CalSession::new(CalMode::Level, Gates::default(), None);
+    s.add_sample([1.0, 2.0, 3.0], 0.0, 0.0, 0.0, 5.0).unwrap();
+    assert_eq!(
+        s.add_sample([1.0, 2.0, 4.0], 0.0, 0.0, 0.0, 4.0)
+            .unwrap_err()
+            .to_string(),
+        "calibration sample at t = 4 s is older than the previous one (t = 5 s)"
+    );
+    assert_eq!(
+        s.add_sample([f64::NAN, 2.0, 4.0], 0.0, 0.0, 0.0, 6.0)
+            .unwrap_err()
+            .to_string(),
+        "calibration sample at t = 6 s: raw field is not finite"
+    );
+    assert_eq!(
+        s.add_sample([1.0, 2.0, 4.0], f64::NAN, 0.0, 0.0, 6.0)
+            .unwrap_err()
+            .to_string(),
+        "calibration sample at t = 6 s: tilt is not finite"
+    );
+    assert_eq!(
+        s.add_reference(10.0).unwrap_err().to_string(),
+        "level calibration does not take reference headings"
+    );
+    let mut s = CalSession::new(CalMode::Swing, Gates::default(), None);
+    assert!(matches!(
+        s.add_reference(10.0),
+        Err(SessionError::NoRecentSamples { .. })
+    ));
+    // Progress is cheap: a custom refit interval is honoured.
+    let cfg = SessionConfig {
+        refit_every: 1000,
+        ..SessionConfig::default()
+    };
+    let mut s = CalSession::with_config(CalMode::Level, Gates::default(), None, cfg);
+    for i in 0..100 {
+        let h = i as f64 * 3.6;
+        let m = raw(&Matrix3::identity(), body_field(F_UT, h, 0.0, 0.0));
+        s.add_sample(m, 0.0, 0.0, h, i as f64).unwrap();
+    }
+    assert_eq!(s.progress().points, 100);
+    assert_eq!(s.progress().current_fit_error_pct, None);
+}
