@@ -4,6 +4,9 @@
 //! and `n = (F cos dip, 0, F sin dip)` north-east-down, and the raw reading is
 //! `h = b + S m` with a known offset `b` and distortion `S`.
 
+// Axis loops index several parallel arrays (fitted, true) by axis.
+#![allow(clippy::needless_range_loop)]
+
 use compassd::calib::*;
 use nalgebra::{Matrix2, Matrix3, Rotation3, Vector3};
 use rand::{rngs::SmallRng, Rng, SeedableRng};
@@ -115,10 +118,7 @@ fn harmonics(h_deg: &[f64], e: &[f64]) -> (f64, f64) {
         c[2] += v * (2.0 * r).sin();
         c[3] += v * (2.0 * r).cos();
     }
-    (
-        2.0 / n * c[0].hypot(c[1]),
-        2.0 / n * c[2].hypot(c[3]),
-    )
+    (2.0 / n * c[0].hypot(c[1]), 2.0 / n * c[2].hypot(c[3]))
 }
 
 // ---------------------------------------------------------------- level 2-D
@@ -128,13 +128,20 @@ fn circle_recovers_hard_iron_exactly_without_noise() {
     let b = hard_iron();
     let pts: Vec<[f64; 2]> = (0..36)
         .map(|i| {
-            let h = raw(&b, &Matrix3::identity(), body_field(i as f64 * 10.0, 0.0, 0.0));
+            let h = raw(
+                &b,
+                &Matrix3::identity(),
+                body_field(i as f64 * 10.0, 0.0, 0.0),
+            );
             [h[0], h[1]]
         })
         .collect();
     let c = fit_circle(&pts).unwrap();
     let h_ut = F_UT * DIP_DEG.to_radians().cos();
-    assert!(rel(c.centre_ut[0], 30.0) < 1e-9 && rel(c.centre_ut[1], -20.0) < 1e-9, "{c:?}");
+    assert!(
+        rel(c.centre_ut[0], 30.0) < 1e-9 && rel(c.centre_ut[1], -20.0) < 1e-9,
+        "{c:?}"
+    );
     assert!(rel(c.radius_ut, h_ut) < 1e-9);
     assert!(c.rms_residual_ut < 1e-9 * h_ut);
     assert!(c.condition_number < 1.5, "{}", c.condition_number);
@@ -168,7 +175,11 @@ fn circle_with_noise_is_within_the_noise_bound() {
     assert!((c.centre_ut[1] + 20.0).abs() < 5.0 * se_c, "{c:?}");
     assert!((c.radius_ut - F_UT * DIP_DEG.to_radians().cos()).abs() < 5.0 * se_r);
     // The residual estimates the noise.
-    assert!((c.rms_residual_ut / sigma - 1.0).abs() < 0.1, "{}", c.rms_residual_ut);
+    assert!(
+        (c.rms_residual_ut / sigma - 1.0).abs() < 0.1,
+        "{}",
+        c.rms_residual_ut
+    );
 }
 
 #[test]
@@ -189,7 +200,11 @@ fn ellipse_matches_the_seeds_figures_12_and_13() {
     let e = fit_ellipse(&pts).unwrap();
     let h_ut = F_UT * DIP_DEG.to_radians().cos();
     assert!(rel(e.centre_ut[0], 30.0) < 1e-9 && rel(e.centre_ut[1], -20.0) < 1e-9);
-    assert!((e.major_axis_deg - 45.0).abs() < 1e-9, "{}", e.major_axis_deg);
+    assert!(
+        (e.major_axis_deg - 45.0).abs() < 1e-9,
+        "{}",
+        e.major_axis_deg
+    );
     assert!(rel(e.semi_major_ut, 1.25 * h_ut) < 1e-9 && rel(e.semi_minor_ut, 0.85 * h_ut) < 1e-9);
     // Mapped onto the circle of the same area: W2 = sqrt(ab) S2^-1.
     assert!(rel(e.radius_ut, (1.25f64 * 0.85).sqrt() * h_ut) < 1e-9);
@@ -220,7 +235,11 @@ fn ellipse_matches_the_seeds_figures_12_and_13() {
     let err_uncorrected: Vec<f64> = headings
         .iter()
         .map(|h| {
-            let r = raw(&Vector3::new(8.0, 0.0, 0.0), &Matrix3::identity(), body_field(*h, 0.0, 0.0));
+            let r = raw(
+                &Vector3::new(8.0, 0.0, 0.0),
+                &Matrix3::identity(),
+                body_field(*h, 0.0, 0.0),
+            );
             heading_error(r[0], r[1], *h)
         })
         .collect();
@@ -254,10 +273,19 @@ fn level_fit_with_heel_recovers_body_offsets_and_soft_iron() {
         assert!(rel(cal.offset_ut[k], b[k]) < 1e-9, "{:?}", cal.offset_ut);
     }
     let w_true = block(&s2.try_inverse().unwrap());
-    assert!(max_abs_diff3(&cal.matrix3(), &w_true) < 1e-9, "{:?}", cal.matrix);
+    assert!(
+        max_abs_diff3(&cal.matrix3(), &w_true) < 1e-9,
+        "{:?}",
+        cal.matrix
+    );
     let h_ut = F_UT * DIP_DEG.to_radians().cos();
     assert!(rel(fit.horizontal_field_ut, h_ut) < 1e-9);
-    assert!(rel(fit.vertical_field_ut.unwrap(), F_UT * DIP_DEG.to_radians().sin()) < 1e-9);
+    assert!(
+        rel(
+            fit.vertical_field_ut.unwrap(),
+            F_UT * DIP_DEG.to_radians().sin()
+        ) < 1e-9
+    );
     // Headings from the corrected, tilt-compensated field are exact.
     let level = level_points(&raws, &tilts, &cal).unwrap();
     for (i, v) in level.iter().enumerate() {
@@ -289,7 +317,13 @@ fn level_fit_with_constant_tilt_leaves_z_alone() {
     let b = Vector3::new(30.0, -20.0, 0.0);
     let tilts: Vec<(f64, f64)> = vec![(0.0, 5.0); 72];
     let raws: Vec<[f64; 3]> = (0..72)
-        .map(|i| raw(&b, &Matrix3::identity(), body_field(i as f64 * 5.0, 0.0, 5.0)))
+        .map(|i| {
+            raw(
+                &b,
+                &Matrix3::identity(),
+                body_field(i as f64 * 5.0, 0.0, 5.0),
+            )
+        })
         .collect();
     let fit = fit_level(&raws, Some(&tilts), LevelModel::HardIron).unwrap();
     assert!(!fit.offset_z_estimated && fit.vertical_field_ut.is_none());
@@ -331,7 +365,11 @@ fn sphere_with_noise_is_within_the_noise_bound() {
     let f = fit_sphere(&pts).unwrap();
     let se = sigma * (3.0 / n as f64).sqrt();
     for k in 0..3 {
-        assert!((f.centre_ut()[k] - b[k]).abs() < 5.0 * se, "{:?}", f.centre_ut());
+        assert!(
+            (f.centre_ut()[k] - b[k]).abs() < 5.0 * se,
+            "{:?}",
+            f.centre_ut()
+        );
     }
     assert!((f.radius_ut - F_UT).abs() < 5.0 * sigma / (n as f64).sqrt());
 }
@@ -346,7 +384,11 @@ fn ellipsoid_recovers_offset_and_soft_iron_exactly() {
         .collect();
     let mut f = fit_ellipsoid(&pts).unwrap();
     for k in 0..3 {
-        assert!(rel(f.calibration.offset_ut[k], b[k]) < 1e-9, "{:?}", f.calibration);
+        assert!(
+            rel(f.calibration.offset_ut[k], b[k]) < 1e-9,
+            "{:?}",
+            f.calibration
+        );
     }
     // Natural scale: det W = 1, field = F det(S)^(1/3).
     let det_s = s.determinant();
@@ -389,7 +431,11 @@ fn ellipsoid_with_noise_is_within_the_noise_bound() {
     let (b, s) = (hard_iron(), soft_iron_3d());
     let se_b = 1.15 * sigma * (3.0 / n as f64).sqrt();
     for k in 0..3 {
-        assert!((f.calibration.offset_ut[k] - b[k]).abs() < 6.0 * se_b, "{:?}", f.calibration);
+        assert!(
+            (f.calibration.offset_ut[k] - b[k]).abs() < 6.0 * se_b,
+            "{:?}",
+            f.calibration
+        );
     }
     let se_w = 1.15 * sigma / F_UT * (5.0 / n as f64).sqrt();
     let err = max_abs_diff3(&f.calibration.matrix3(), &s.try_inverse().unwrap());
@@ -413,7 +459,11 @@ fn outliers_are_rejected() {
     let f = fit_ellipsoid(&pts).unwrap();
     // A few spikes happen to move a point along a chord back onto the
     // ellipsoid; those are harmless and may stay.
-    assert!(f.rejected >= 90 && f.rejected <= spiked.len() + 3, "{}", f.rejected);
+    assert!(
+        f.rejected >= 90 && f.rejected <= spiked.len() + 3,
+        "{}",
+        f.rejected
+    );
     let b = hard_iron();
     let se_b = 1.15 * sigma * (3.0 / (n - spiked.len()) as f64).sqrt();
     for k in 0..3 {
@@ -440,15 +490,38 @@ fn outliers_are_rejected() {
 
 #[test]
 fn degenerate_inputs_are_errors_not_panics() {
-    assert!(matches!(fit_ellipsoid(&[[1.0; 3]; 8]), Err(FitError::TooFewPoints { .. })));
-    assert!(matches!(fit_ellipsoid(&[[1.0, 2.0, 3.0]; 50]), Err(FitError::Degenerate { .. })));
+    assert!(matches!(
+        fit_ellipsoid(&[[1.0; 3]; 8]),
+        Err(FitError::TooFewPoints { .. })
+    ));
+    assert!(matches!(
+        fit_ellipsoid(&[[1.0, 2.0, 3.0]; 50]),
+        Err(FitError::Degenerate { .. })
+    ));
     let mut pts = noisy_ellipsoid_points(100, 0.1, 9);
     pts[17][1] = f64::INFINITY;
-    assert!(matches!(fit_ellipsoid(&pts), Err(FitError::NonFinite { index: 17, .. })));
-    assert!(matches!(fit_sphere(&pts), Err(FitError::NonFinite { index: 17, .. })));
-    assert!(matches!(fit_sphere(&[[0.0; 3]; 3]), Err(FitError::TooFewPoints { .. })));
-    assert!(matches!(fit_ellipse(&[[0.0; 2]; 4]), Err(FitError::TooFewPoints { .. })));
-    assert!(fit_level(&[[0.0; 3]; 10], Some(&[(0.0, 0.0); 9]), LevelModel::HardIron).is_err());
+    assert!(matches!(
+        fit_ellipsoid(&pts),
+        Err(FitError::NonFinite { index: 17, .. })
+    ));
+    assert!(matches!(
+        fit_sphere(&pts),
+        Err(FitError::NonFinite { index: 17, .. })
+    ));
+    assert!(matches!(
+        fit_sphere(&[[0.0; 3]; 3]),
+        Err(FitError::TooFewPoints { .. })
+    ));
+    assert!(matches!(
+        fit_ellipse(&[[0.0; 2]; 4]),
+        Err(FitError::TooFewPoints { .. })
+    ));
+    assert!(fit_level(
+        &[[0.0; 3]; 10],
+        Some(&[(0.0, 0.0); 9]),
+        LevelModel::HardIron
+    )
+    .is_err());
     assert!(matches!(
         level_points(&[[1.0; 3]], &[(f64::NAN, 0.0)], &IronCalibration::IDENTITY),
         Err(FitError::NonFinite { index: 0, .. })
@@ -461,7 +534,11 @@ fn degenerate_inputs_are_errors_not_panics() {
 fn three_headings_recover_the_offset_exactly() {
     let b = hard_iron();
     let h_ut = F_UT * DIP_DEG.to_radians().cos();
-    for hs in [[0.0, 120.0, 240.0], [10.0, 100.0, 190.0], [350.0, 80.0, 200.0]] {
+    for hs in [
+        [0.0, 120.0, 240.0],
+        [10.0, 100.0, 190.0],
+        [350.0, 80.0, 200.0],
+    ] {
         let s = hs.map(|h| {
             let r = raw(&b, &Matrix3::identity(), body_field(h, 0.0, 0.0));
             ([r[0], r[1]], h)
@@ -483,7 +560,10 @@ fn three_headings_recover_the_offset_exactly() {
     assert!(fit_three_headings(s).unwrap().residual_pct > 5.0);
     // Headings too close together.
     let s = [0.0, 10.0, 240.0].map(|h| ([h, 0.0], h));
-    assert!(matches!(fit_three_headings(s), Err(FitError::HeadingsNotSpread { .. })));
+    assert!(matches!(
+        fit_three_headings(s),
+        Err(FitError::HeadingsNotSpread { .. })
+    ));
 }
 
 #[test]
@@ -496,7 +576,9 @@ fn deviation_fit_recovers_a_to_e_exactly() {
         e_deg: -1.1,
     };
     // Eleven compass headings, not evenly spaced, one each side of north.
-    let compass = [2.0, 31.0, 65.0, 95.0, 130.0, 170.0, 200.0, 236.0, 268.0, 301.0, 355.0];
+    let compass = [
+        2.0, 31.0, 65.0, 95.0, 130.0, 170.0, 200.0, 236.0, 268.0, 301.0, 355.0,
+    ];
     let pts: Vec<(f64, f64)> = compass
         .iter()
         .map(|&h| (h, (h + d.at(h)).rem_euclid(360.0)))
@@ -523,7 +605,13 @@ fn deviation_fit_recovers_a_to_e_exactly() {
         .unwrap();
     assert_eq!(worst, 4);
     // Too few, or bunched together.
-    assert!(matches!(fit_deviation(&pts[..4]), Err(FitError::TooFewPoints { .. })));
+    assert!(matches!(
+        fit_deviation(&pts[..4]),
+        Err(FitError::TooFewPoints { .. })
+    ));
     let bunched: Vec<(f64, f64)> = (0..8).map(|i| (i as f64 * 4.0, i as f64 * 4.0)).collect();
-    assert!(matches!(fit_deviation(&bunched), Err(FitError::HeadingsNotSpread { .. })));
+    assert!(matches!(
+        fit_deviation(&bunched),
+        Err(FitError::HeadingsNotSpread { .. })
+    ));
 }

@@ -2,6 +2,9 @@
 //! is never handed out as a calibration; the calibration session collects,
 //! decimates, reports progress and finishes as specified.
 
+// Axis loops index several parallel arrays (fitted, true) by axis.
+#![allow(clippy::needless_range_loop)]
+
 use compassd::calib::quality::{assess_ellipsoid, assess_level, assess_sphere};
 use compassd::calib::session::{SampleOutcome, SessionConfig, SessionError};
 use compassd::calib::*;
@@ -66,7 +69,11 @@ fn directions(n: usize, rng: &mut SmallRng, f_ut: f64) -> Vec<Vector3<f64>> {
         .collect()
 }
 
-fn judge_ellipsoid(pts: &[[f64; 3]], tilt: Option<&[(f64, f64)]>, expected: Option<f64>) -> Verdict {
+fn judge_ellipsoid(
+    pts: &[[f64; 3]],
+    tilt: Option<&[(f64, f64)]>,
+    expected: Option<f64>,
+) -> Verdict {
     let gates = Gates::default();
     let fit = fit_ellipsoid(pts).unwrap();
     let q = assess_ellipsoid(&fit, pts, tilt, expected, gates.heading_sectors);
@@ -138,11 +145,19 @@ fn horizontal_field_against_expected() {
     let hs: Vec<f64> = (0..72).map(|i| i as f64 * 5.0).collect();
     let h_ut = F_UT * DIP_DEG.to_radians().cos(); // 21.13 uT
     let r = reasons(&judge_level(&level_raw(&hs), Some(h_ut * 1.25)));
-    assert_eq!(r, vec!["field differs from expected: 21.1 uT vs 26.4 uT (20 % > 15 %)"]);
+    assert_eq!(
+        r,
+        vec!["field differs from expected: 21.1 uT vs 26.4 uT (20 % > 15 %)"]
+    );
     // A horizontal field of 2 uT (near the magnetic pole) is out of range.
     let tiny: Vec<[f64; 3]> = hs
         .iter()
-        .map(|h| raw(&Matrix3::identity(), body_field(F_UT * 2.0 / h_ut, *h, 0.0, 0.0)))
+        .map(|h| {
+            raw(
+                &Matrix3::identity(),
+                body_field(F_UT * 2.0 / h_ut, *h, 0.0, 0.0),
+            )
+        })
         .collect();
     assert_eq!(
         reasons(&judge_level(&tiny, None)),
@@ -156,7 +171,17 @@ fn level_soft_iron_out_of_range() {
     // once scaled to det 1 (sqrt(2.2) = 1.48 either way is inside, so use a
     // 5 : 1 ellipse: diagonal sqrt(5) = 2.24).
     let hs: Vec<f64> = (0..72).map(|i| i as f64 * 5.0).collect();
-    let s = Matrix3::new(1.0 / 5f64.sqrt(), 0.0, 0.0, 0.0, 5f64.sqrt(), 0.0, 0.0, 0.0, 1.0);
+    let s = Matrix3::new(
+        1.0 / 5f64.sqrt(),
+        0.0,
+        0.0,
+        0.0,
+        5f64.sqrt(),
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    );
     let raws: Vec<[f64; 3]> = hs
         .iter()
         .map(|h| raw(&s, body_field(F_UT, *h, 0.0, 0.0)))
@@ -222,9 +247,15 @@ fn a_band_of_orientations_is_ill_conditioned() {
         .collect();
     let r = reasons(&judge_ellipsoid(&pts, None, None));
     assert_eq!(r.len(), 2, "{r:?}");
-    assert!(r[0].starts_with("too little of the sphere covered: "), "{r:?}");
+    assert!(
+        r[0].starts_with("too little of the sphere covered: "),
+        "{r:?}"
+    );
     assert!(r[0].ends_with(" % < 60 %"), "{r:?}");
-    assert!(r[1].starts_with("ill-conditioned: condition number "), "{r:?}");
+    assert!(
+        r[1].starts_with("ill-conditioned: condition number "),
+        "{r:?}"
+    );
     assert!(r[1].ends_with(" > 100"), "{r:?}");
 }
 
@@ -249,7 +280,10 @@ fn soft_iron_out_of_range_3d() {
         .collect();
     assert_eq!(
         reasons(&judge_ellipsoid(&pts, None, None)),
-        vec![format!("soft-iron matrix out of range: off-diagonal {:.2} > 0.3", w[(1, 2)].abs())]
+        vec![format!(
+            "soft-iron matrix out of range: off-diagonal {:.2} > 0.3",
+            w[(1, 2)].abs()
+        )]
     );
 }
 
@@ -267,7 +301,10 @@ fn inconsistent_dip() {
             rng.gen_range(-180.0..180.0),
         );
         pts.push(raw(&Matrix3::identity(), body_field(F_UT, h, p, r)));
-        tilt.push((p + rng.gen_range(-10.0..10.0), r + rng.gen_range(-10.0..10.0)));
+        tilt.push((
+            p + rng.gen_range(-10.0..10.0),
+            r + rng.gen_range(-10.0..10.0),
+        ));
     }
     let r = reasons(&judge_ellipsoid(&pts, Some(&tilt), None));
     assert_eq!(r.len(), 1, "{r:?}");
@@ -285,7 +322,10 @@ fn inconsistent_dip() {
             })
             .collect()
     };
-    assert_eq!(judge_ellipsoid(&pts, Some(&true_tilt), None), Verdict::Accepted);
+    assert_eq!(
+        judge_ellipsoid(&pts, Some(&true_tilt), None),
+        Verdict::Accepted
+    );
 }
 
 // ---------------------------------------------------------------- sessions
@@ -403,7 +443,10 @@ fn swing_session_recovers_the_deviation_curve() {
     assert_eq!(s.progress().references, 8);
     let res = s.finish().unwrap();
     let c = res.deviation.unwrap();
-    assert!((c.b_deg - 2.0).abs() < 1e-9 && (c.d_deg - 0.7).abs() < 1e-9, "{c:?}");
+    assert!(
+        (c.b_deg - 2.0).abs() < 1e-9 && (c.d_deg - 0.7).abs() < 1e-9,
+        "{c:?}"
+    );
     assert!(res.iron.is_none());
     // A reference taken while still turning is refused.
     let mut s = CalSession::new(CalMode::Swing, Gates::default(), None);
@@ -423,7 +466,8 @@ fn swing_gates() {
     let mut t = 0.0;
     let mut take = |s: &mut CalSession, compass: f64, known: f64| {
         for _ in 0..10 {
-            s.add_sample([20.0, 0.0, 40.0], 0.0, 0.0, compass, t).unwrap();
+            s.add_sample([20.0, 0.0, 40.0], 0.0, 0.0, compass, t)
+                .unwrap();
             t += 0.1;
         }
         t += 20.0;
@@ -470,7 +514,10 @@ fn three_heading_session() {
         t += 60.0;
         s.add_reference(h).unwrap();
     }
-    assert!(matches!(s.add_reference(0.0), Err(SessionError::TooManyReferences)));
+    assert!(matches!(
+        s.add_reference(0.0),
+        Err(SessionError::TooManyReferences)
+    ));
     let iron = s.finish().unwrap().iron.unwrap();
     assert!((iron.offset_ut[0] - 30.0).abs() < 1e-9 && (iron.offset_ut[1] + 20.0).abs() < 1e-9);
     // Three headings bunched on one side: refused with the gap.
@@ -487,7 +534,10 @@ fn three_heading_session() {
         .iter()
         .map(|r| r.to_string())
         .collect();
-    assert_eq!(r, vec!["gap in heading coverage: 240 deg between 120 and 0 deg"]);
+    assert_eq!(
+        r,
+        vec!["gap in heading coverage: 240 deg between 120 and 0 deg"]
+    );
 }
 
 #[test]

@@ -4,6 +4,9 @@
 //! `cargo test --test calib_real -- --nocapture` prints the markdown table of
 //! offset, matrix and residual per file used in `docs/performance.md`.
 
+// Axis loops index several parallel arrays (fitted, true) by axis.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use compassd::calib::quality::{assess_ellipsoid, assess_level, assess_sphere};
@@ -37,7 +40,12 @@ fn read_xyz(path: &Path, scale: f64) -> Vec<[f64; 3]> {
                     .unwrap_or_else(|e| panic!("{} line {}: {e}", path.display(), i + 1))
             })
             .collect();
-        assert!(v.len() >= 3, "{} line {}: fewer than 3 columns", path.display(), i + 1);
+        assert!(
+            v.len() >= 3,
+            "{} line {}: fewer than 3 columns",
+            path.display(),
+            i + 1
+        );
         let n = v.len();
         out.push([v[n - 3] * scale, v[n - 2] * scale, v[n - 1] * scale]);
     }
@@ -136,9 +144,16 @@ fn nliaudat_sphere_centre_and_radius() {
         Verdict::Refused(r) => r.iter().map(|r| r.to_string()).collect(),
         Verdict::Accepted => panic!("accepted"),
     };
-    assert!(r.contains(&"field out of range: 190 uT not in 15..100 uT".to_string()), "{r:?}");
+    assert!(
+        r.contains(&"field out of range: 190 uT not in 15..100 uT".to_string()),
+        "{r:?}"
+    );
     let e = fit_ellipsoid(&pts).unwrap();
-    assert!(e.condition_number > gates.max_condition_number, "{}", e.condition_number);
+    assert!(
+        e.condition_number > gates.max_condition_number,
+        "{}",
+        e.condition_number
+    );
 }
 
 #[test]
@@ -149,13 +164,22 @@ fn full_sphere_hmc5883l_is_accepted_and_soft_iron_matters() {
     let gates = Gates::default();
     let e = fit_ellipsoid(&pts).unwrap();
     let q = assess_ellipsoid(&e, &pts, None, None, 36);
-    assert_eq!(evaluate(&Fitted::Ellipsoid(e), &q, &gates), Verdict::Accepted, "{q:?}");
+    assert_eq!(
+        evaluate(&Fitted::Ellipsoid(e), &q, &gates),
+        Verdict::Accepted,
+        "{q:?}"
+    );
     assert!(e.field_ut > 45.0 && e.field_ut < 60.0, "{}", e.field_ut);
     assert_eq!(q.sphere_coverage, Some(1.0));
     // The HMC5883L's axes differ in gain: a sphere leaves a 5 % residual,
     // the ellipsoid under 1 %.
     let s = fit_sphere(&pts).unwrap();
-    assert!(s.residual_pct > 4.0 && e.residual_pct < 1.0, "{} {}", s.residual_pct, e.residual_pct);
+    assert!(
+        s.residual_pct > 4.0 && e.residual_pct < 1.0,
+        "{} {}",
+        s.residual_pct,
+        e.residual_pct
+    );
 }
 
 /// Read `t_s,x,y,z` rows.
@@ -249,7 +273,10 @@ fn level_sweep_needs_the_tilt() {
     let e = fit_ellipsoid(&sphere).unwrap();
     let qs = assess_ellipsoid(&e, &sphere, Some(&stilt), None, 36);
     let (dip, dip_sd) = (qs.dip_mean_deg.unwrap(), qs.dip_std_deg.unwrap());
-    assert!((dip - 65.0).abs() < 1.5 && dip_sd > 2.0 && dip_sd < 4.0, "{dip} +- {dip_sd}");
+    assert!(
+        (dip - 65.0).abs() < 1.5 && dip_sd > 2.0 && dip_sd < 4.0,
+        "{dip} +- {dip_sd}"
+    );
     println!(
         "level sweep: flat residual {:.2} %, tilt-aware {:.2} %; full-sphere dip {dip:.1} +- {dip_sd:.1} deg",
         flat.residual_pct, lf.residual_pct
@@ -277,7 +304,8 @@ fn stationary_recordings_are_refused() {
                     panic!("{name}: a still sensor was accepted");
                 };
                 assert!(
-                    r.iter().any(|r| matches!(r, Reason::FieldOutOfRange { .. })),
+                    r.iter()
+                        .any(|r| matches!(r, Reason::FieldOutOfRange { .. })),
                     "{name}: {r:?}"
                 );
             }
@@ -339,7 +367,10 @@ fn table_of_fits_per_recording() {
                 );
                 assert!(e.calibration.is_finite(), "{name}");
             }
-            Err(err) => println!("| {name} | {unit} | {} | - | - | - | - | - | - | fit failed: {err} |", pts.len()),
+            Err(err) => println!(
+                "| {name} | {unit} | {} | - | - | - | - | - | - | fit failed: {err} |",
+                pts.len()
+            ),
         }
         rows += 1;
     }
@@ -349,7 +380,10 @@ fn table_of_fits_per_recording() {
     // from the accelerometer).
     let (raws, tilts) = sunsided_with_tilt(&dir, "rotate-ccw-around-z-pointing-up");
     println!();
-    for (label, tilt) in [("as if level", None), ("tilt-aware", Some(tilts.as_slice()))] {
+    for (label, tilt) in [
+        ("as if level", None),
+        ("tilt-aware", Some(tilts.as_slice())),
+    ] {
         let lf = fit_level(&raws, tilt, LevelModel::SoftIron).unwrap();
         println!(
             "Level fit of rotate-ccw-around-z-pointing-up (forward-right-down, {label}): \
@@ -361,4 +395,3 @@ fn table_of_fits_per_recording() {
         );
     }
 }
-

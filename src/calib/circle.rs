@@ -170,9 +170,15 @@ mod tests {
     #[test]
     fn collinear_and_equal_points_are_degenerate() {
         let line: Vec<[f64; 2]> = (0..10).map(|i| [i as f64, 2.0 * i as f64]).collect();
-        assert!(matches!(fit_circle(&line), Err(FitError::Degenerate { .. })));
+        assert!(matches!(
+            fit_circle(&line),
+            Err(FitError::Degenerate { .. })
+        ));
         let same = vec![[1.0, 1.0]; 10];
-        assert!(matches!(fit_circle(&same), Err(FitError::Degenerate { .. })));
+        assert!(matches!(
+            fit_circle(&same),
+            Err(FitError::Degenerate { .. })
+        ));
         assert!(matches!(
             fit_circle(&[[0.0, 1.0], [f64::NAN, 0.0], [1.0, 0.0]]),
             Err(FitError::NonFinite { index: 1, .. })

@@ -199,7 +199,10 @@ mod tests {
 
     #[test]
     fn gap() {
-        assert_eq!(largest_gap_deg(&[10.0, 100.0, 350.0]), (250.0, 100.0, 350.0));
+        assert_eq!(
+            largest_gap_deg(&[10.0, 100.0, 350.0]),
+            (250.0, 100.0, 350.0)
+        );
         assert_eq!(largest_gap_deg(&[10.0, 300.0]).0, 290.0);
     }
 }

@@ -23,8 +23,7 @@ use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    check_finite3, median, rms, scaled_condition, sqrtm_spd3, sym_eigen3, FitError,
-    IronCalibration,
+    check_finite3, median, rms, scaled_condition, sqrtm_spd3, sym_eigen3, FitError, IronCalibration,
 };
 
 /// Outlier-rejection settings for the 3-D fits.
@@ -313,9 +312,7 @@ fn ellipsoid_core(points: &[[f64; 3]]) -> Result<EllipsoidFit, FitError> {
     let mut axes: Vec<f64> = eig.eigenvalues.iter().map(|l| s / l.sqrt()).collect();
     axes.sort_by(|a, b| b.total_cmp(a));
     let calibration = IronCalibration::from_parts(offset, &w);
-    let resid = rms(points
-        .iter()
-        .map(|p| norm3(calibration.apply(*p)) - field));
+    let resid = rms(points.iter().map(|p| norm3(calibration.apply(*p)) - field));
     let condition = geometric_condition(&calibration, points);
     Ok(EllipsoidFit {
         calibration,

@@ -229,10 +229,7 @@ pub fn fit_level(
         let c = fit_circle(&xy)?;
         (c.centre_ut, Matrix2::identity(), c.radius_ut)
     };
-    let rot: Vec<Matrix3<f64>> = tilt
-        .iter()
-        .map(|&(p, r)| level_rotation(p, r))
-        .collect();
+    let rot: Vec<Matrix3<f64>> = tilt.iter().map(|&(p, r)| level_rotation(p, r)).collect();
     // The level-frame centre is about Rbar b; solve its horizontal rows for
     // (bx, by) with bz = 0.
     let rbar = rot.iter().fold(Matrix3::zeros(), |a, r| a + r) / rot.len() as f64;

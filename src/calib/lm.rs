@@ -88,8 +88,8 @@ pub(crate) fn minimize<P: LeastSquares>(prob: &P, p0: Vec<f64>, max_iter: usize)
             let small_step = step
                 .iter()
                 .zip(&p)
-                .all(|(s, v)| s.abs() <= 1e-15 * (v.abs() + 1e-12));
-            let small_gain = c - c_new <= 1e-15 * c;
+                .all(|(s, v)| s.abs() <= 1e-12 * (v.abs() + 1e-12));
+            let small_gain = c - c_new <= 1e-12 * c;
             p.copy_from_slice(&q);
             std::mem::swap(&mut r, &mut r_new);
             c = c_new;
@@ -130,8 +130,8 @@ mod tests {
             self.x.len()
         }
         fn residuals(&self, p: &[f64], r: &mut [f64]) {
-            for i in 0..self.x.len() {
-                r[i] = p[0] * (p[1] * self.x[i]).exp() - self.y[i];
+            for ((ri, x), y) in r.iter_mut().zip(&self.x).zip(&self.y) {
+                *ri = p[0] * (p[1] * x).exp() - y;
             }
         }
     }

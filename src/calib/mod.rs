@@ -27,6 +27,10 @@
 //! - [`quality`]: coverage, residual, field and conditioning figures, gates;
 //! - [`session`]: the pure state machine a calibration procedure drives.
 
+// Checks are written `!(x > 0.0)` on purpose: a NaN fails them, where
+// `x <= 0.0` would let it through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod circle;
 pub mod deviation;
 pub mod ellipse;

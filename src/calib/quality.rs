@@ -363,7 +363,11 @@ pub fn assess_three(fit: &ThreeHeadingFit, expected_horizontal_ut: Option<f64>) 
 
 /// Quality of a deviation fit; `compass_headings_deg` are the points'
 /// compass headings.
-pub fn assess_deviation(fit: &DeviationFit, compass_headings_deg: &[f64], sectors: usize) -> Quality {
+pub fn assess_deviation(
+    fit: &DeviationFit,
+    compass_headings_deg: &[f64],
+    sectors: usize,
+) -> Quality {
     let cov = heading_coverage(compass_headings_deg, sectors);
     Quality {
         points: fit.points,
@@ -556,12 +560,7 @@ impl Fitted {
     }
 }
 
-fn check_field(
-    reasons: &mut Vec<Reason>,
-    q: &Quality,
-    range: [f64; 2],
-    gates: &Gates,
-) {
+fn check_field(reasons: &mut Vec<Reason>, q: &Quality, range: [f64; 2], gates: &Gates) {
     if let Some(f) = q.fitted_field_ut {
         if !(f >= range[0] && f <= range[1]) {
             reasons.push(Reason::FieldOutOfRange {
@@ -820,7 +819,11 @@ mod tests {
         // Sectors 0..=12 and 21..=35.
         assert_eq!(c.sectors_filled, 28);
         assert_eq!(
-            (c.largest_gap.gap_deg, c.largest_gap.from_deg, c.largest_gap.to_deg),
+            (
+                c.largest_gap.gap_deg,
+                c.largest_gap.from_deg,
+                c.largest_gap.to_deg
+            ),
             (95.0, 120.0, 215.0)
         );
     }
@@ -834,6 +837,9 @@ mod tests {
         let r = turn_rates_deg_s(&s, 0.5);
         assert_eq!(r.len(), 20);
         assert!(r.iter().all(|v| (v - 10.0).abs() < 1e-9), "{r:?}");
-        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0], 0.9), Some(9.0));
+        assert_eq!(
+            percentile(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0], 0.9),
+            Some(9.0)
+        );
     }
 }

@@ -124,7 +124,9 @@ pub enum SessionError {
     BadReference { known_deg: f64 },
     #[error("no samples in the last {window_s} s to pair with the reference heading")]
     NoRecentSamples { window_s: f64 },
-    #[error("heading not steady while taking the reference: spread {spread_deg:.1} deg > {max_deg} deg")]
+    #[error(
+        "heading not steady while taking the reference: spread {spread_deg:.1} deg > {max_deg} deg"
+    )]
     NotSteady { spread_deg: f64, max_deg: f64 },
     #[error("three-heading calibration takes exactly 3 reference headings; abort to start again")]
     TooManyReferences,
@@ -186,7 +188,7 @@ pub struct Refusal {
     pub mode: CalMode,
     pub reasons: Vec<Reason>,
     /// The figures, when a fit could be computed.
-    pub quality: Option<Quality>,
+    pub quality: Option<Box<Quality>>,
 }
 
 impl std::fmt::Display for Refusal {
@@ -506,7 +508,7 @@ impl CalSession {
         Refusal {
             mode: self.mode,
             reasons,
-            quality,
+            quality: quality.map(Box::new),
         }
     }
 
@@ -557,9 +559,7 @@ impl CalSession {
             CalMode::ThreeHeading => {
                 let n = self.references.len();
                 if n < 3 {
-                    return Err(
-                        self.refuse(vec![Reason::TooFewPoints { points: n, min: 3 }], None)
-                    );
+                    return Err(self.refuse(vec![Reason::TooFewPoints { points: n, min: 3 }], None));
                 }
                 let r = &self.references;
                 let fit = fit_three_headings([

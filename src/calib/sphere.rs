@@ -142,7 +142,11 @@ fn sphere_core(points: &[[f64; 3]]) -> Result<SphereFit, FitError> {
     if !(r2 > 0.0) || !r2.is_finite() {
         return Err(FitError::degenerate(WHAT, "points are coplanar"));
     }
-    let out = lm::minimize(&Geometric { q: &q }, vec![sol[0], sol[1], sol[2], r2.sqrt()], 100);
+    let out = lm::minimize(
+        &Geometric { q: &q },
+        vec![sol[0], sol[1], sol[2], r2.sqrt()],
+        100,
+    );
     let p = &out.params;
     let radius = p[3].abs();
     if !(radius < 1e6) {
