@@ -242,13 +242,11 @@ pub fn heading_of_deg(xh: f64, yh: f64) -> f64 {
 /// keeps the calibration module self-contained and is pinned by tests to the
 /// seed's formula.
 pub fn body_to_level(v: [f64; 3], pitch_deg: f64, roll_deg: f64) -> [f64; 3] {
-    let (sp, cp) = pitch_deg.to_radians().sin_cos();
-    let (sr, cr) = roll_deg.to_radians().sin_cos();
-    [
-        v[0] * cp + v[1] * sr * sp + v[2] * cr * sp,
-        v[1] * cr - v[2] * sr,
-        -v[0] * sp + v[1] * sr * cp + v[2] * cr * cp,
-    ]
+    // One implementation of the seed's equation 2: the core's.
+    let m = nalgebra::Vector3::from(v);
+    let (p, r) = (pitch_deg.to_radians(), roll_deg.to_radians());
+    let (xh, yh) = crate::core::heading::tilt_compensate(&m, p, r);
+    [xh, yh, crate::core::heading::levelled_down(&m, p, r)]
 }
 
 /// `Ry(pitch) Rx(roll)` as a matrix (see [`body_to_level`]).
