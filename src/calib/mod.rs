@@ -237,10 +237,6 @@ pub fn heading_of_deg(xh: f64, yh: f64) -> f64 {
 /// shares the body's heading (seed equation 2 in forward-right-down form,
 /// with the vertical component added):
 /// `v_level = Ry(pitch) Rx(roll) v_body`.
-///
-/// The compass core implements the same equation for headings; this copy
-/// keeps the calibration module self-contained and is pinned by tests to the
-/// seed's formula.
 pub fn body_to_level(v: [f64; 3], pitch_deg: f64, roll_deg: f64) -> [f64; 3] {
     // One implementation of the seed's equation 2: the core's.
     let m = nalgebra::Vector3::from(v);
