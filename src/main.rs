@@ -1,1 +1,99 @@
-fn main() {}
+//! compassd: the tilt-compensated compass daemon. A thin binary: it parses
+//! the command line, loads the configuration and hands over to
+//! `compassd::daemon::run`. Errors are one line each, prefixed `compassd:`;
+//! the exit status is 0 on success and 1 on any error.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use compassd::daemon::config::{self, ConfigSource};
+use compassd::daemon::{self, RunOptions};
+
+/// Tilt-compensated strapdown compass daemon.
+///
+/// Without --config it runs the built-in simulator configuration
+/// (config/sim.toml): socket /tmp/compassd.sock, NMEA on TCP 127.0.0.1:10110.
+#[derive(Debug, Parser)]
+#[command(name = "compassd", version)]
+struct Args {
+    /// Configuration file (TOML). Default: the built-in config/sim.toml.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Validate the configuration and the devices it names, then exit:
+    /// 0 when valid, 1 with one line per problem.
+    #[arg(long)]
+    check: bool,
+    /// Override one configuration value (dotted key), e.g.
+    /// socket.path=/tmp/c.sock; repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Record every report (t,mx,my,mz,pitch,roll) to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+}
+
+fn fail(lines: Vec<String>) -> ExitCode {
+    for l in lines {
+        eprintln!("compassd: {l}");
+    }
+    ExitCode::FAILURE
+}
+
+fn init_tracing(filter: &str) {
+    use tracing_subscriber::prelude::*;
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env()
+        .or_else(|_| EnvFilter::try_new(filter))
+        .unwrap_or_else(|_| EnvFilter::new("info"));
+    // systemd sets JOURNAL_STREAM for services whose output is the journal.
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        if let Ok(layer) = tracing_journald::layer() {
+            tracing_subscriber::registry()
+                .with(filter)
+                .with(layer)
+                .init();
+            return;
+        }
+    }
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .init();
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let source = match &args.config {
+        Some(p) => ConfigSource::read(p),
+        None => Ok(ConfigSource::embedded()),
+    };
+    let loaded = match source.and_then(|s| config::load(s, &args.set)) {
+        Ok(l) => l,
+        Err(e) => return fail(e.lines()),
+    };
+    if args.check {
+        let mut problems = loaded.problems();
+        let mut system = config::check_system(&loaded.config);
+        loaded.locate(&mut system);
+        problems.extend(system);
+        if problems.is_empty() {
+            println!("{}: configuration valid", loaded.source.name);
+            return ExitCode::SUCCESS;
+        }
+        return fail(problems.iter().map(|p| p.to_string()).collect());
+    }
+    let loaded = match loaded.validated() {
+        Ok(l) => l,
+        Err(e) => return fail(e.lines()),
+    };
+    init_tracing(&loaded.config.daemon.log);
+    let opts = RunOptions {
+        loaded,
+        record: args.record,
+    };
+    match daemon::run(opts, daemon::shutdown_signal()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => fail(e.lines()),
+    }
+}

@@ -1,1 +1,536 @@
-//! protocol (in progress)
+//! The Unix socket's wire protocol: one JSON object per line each way.
+//! Requests carry a `"cmd"`, replies a `"class"`. These types are shared by
+//! the daemon and `compassctl`, so both sides agree by construction.
+//!
+//! Owns the message shapes and the rounding of published numbers; does no
+//! I/O and holds no state.
+
+use serde::{Deserialize, Serialize};
+use time::OffsetDateTime;
+
+use crate::acquisition::{DeviceStatus, Published, Truth};
+use crate::core::{Attitude, DeclinationSource};
+
+/// Version of this protocol, bumped when a field changes meaning.
+pub const PROTO_VERSION: u32 = 1;
+
+/// The release, from the package version.
+pub const RELEASE: &str = env!("CARGO_PKG_VERSION");
+
+/// A request from a client.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "cmd", rename_all = "snake_case")]
+pub enum Request {
+    /// The latest `ATT` report.
+    Poll,
+    /// Start (`enable = true`) or stop a stream of `ATT` (and `SIM`) reports,
+    /// optionally decimated to `rate_hz`.
+    Watch {
+        #[serde(default = "default_true")]
+        enable: bool,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        rate_hz: Option<f64>,
+    },
+    /// A `STATUS` report.
+    Status,
+    /// A `VERSION` report.
+    Version,
+    /// A calibration session command; the extra fields depend on the action.
+    Calibrate {
+        action: String,
+        #[serde(flatten)]
+        args: serde_json::Map<String, serde_json::Value>,
+    },
+}
+
+fn default_true() -> bool {
+    true
+}
+
+impl Request {
+    /// Whether the request changes the daemon's state, so that only
+    /// authorised peers may send it.
+    pub fn is_state_changing(&self) -> bool {
+        match self {
+            Request::Calibrate { action, .. } => action != "status",
+            _ => false,
+        }
+    }
+
+    /// Parses one request line. The error is the message of the `ERROR`
+    /// reply: bad JSON, a missing or unknown `cmd`, or bad fields.
+    pub fn parse(line: &str) -> Result<Request, String> {
+        let v: serde_json::Value =
+            serde_json::from_str(line).map_err(|e| format!("bad JSON: {e}"))?;
+        let Some(obj) = v.as_object() else {
+            return Err("a request is a JSON object like {\"cmd\":\"poll\"}".into());
+        };
+        let Some(cmd) = obj.get("cmd") else {
+            return Err("missing \"cmd\"".into());
+        };
+        let Some(name) = cmd.as_str() else {
+            return Err("\"cmd\" must be a string".into());
+        };
+        if !KNOWN_COMMANDS.contains(&name) {
+            return Err(format!(
+                "unknown command \"{name}\"; known: {}",
+                KNOWN_COMMANDS.join(", ")
+            ));
+        }
+        serde_json::from_value(v.clone()).map_err(|e| format!("bad \"{name}\" request: {e}"))
+    }
+}
+
+/// The command names a request may carry.
+pub const KNOWN_COMMANDS: &[&str] = &["poll", "watch", "status", "version", "calibrate"];
+
+/// Rounds to `step` (e.g. 0.01) without producing -0.0.
+pub fn round_to(v: f64, step: f64) -> f64 {
+    let r = (v / step).round() * step;
+    // Clean binary noise (0.1 * 3 = 0.30000000000000004) and negative zero.
+    let digits = (-step.log10()).ceil().max(0.0) as i32;
+    let p = 10f64.powi(digits);
+    let r = (r * p).round() / p;
+    if r == 0.0 {
+        0.0
+    } else {
+        r
+    }
+}
+
+/// Rounds a heading to `step` and keeps it in [0, 360): 359.996 -> 0.0.
+pub fn round_heading(deg: f64, step: f64) -> f64 {
+    let r = round_to(deg, step);
+    if r >= 360.0 {
+        round_to(r - 360.0, step)
+    } else if r < 0.0 {
+        round_to(r + 360.0, step)
+    } else {
+        r
+    }
+}
+
+/// ISO-8601 UTC with milliseconds, e.g. `2026-12-14T05:00:00.000Z`.
+pub fn iso8601_ms(unix_s: f64) -> String {
+    let nanos = if unix_s.is_finite() {
+        (unix_s * 1e9).round() as i128
+    } else {
+        0
+    };
+    let t = OffsetDateTime::from_unix_timestamp_nanos(nanos).unwrap_or(OffsetDateTime::UNIX_EPOCH);
+    let ms = t.millisecond();
+    format!(
+        "{:04}-{:02}-{:02}T{:02}:{:02}:{:02}.{:03}Z",
+        t.year(),
+        u8::from(t.month()),
+        t.day(),
+        t.hour(),
+        t.minute(),
+        t.second(),
+        ms
+    )
+}
+
+/// Parses the `time` field back to UNIX seconds.
+pub fn parse_iso8601(s: &str) -> Option<f64> {
+    let t = OffsetDateTime::parse(s, &time::format_description::well_known::Rfc3339).ok()?;
+    Some(t.unix_timestamp_nanos() as f64 / 1e9)
+}
+
+/// The `ATT` report. Field names follow gpsd's ATT object where one exists.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Att {
+    pub seq: u64,
+    /// ISO-8601 UTC with milliseconds.
+    pub time: String,
+    /// True heading, degrees [0, 360); null when declination is unknown or
+    /// the heading is invalid.
+    pub heading: Option<f64>,
+    /// Magnetic heading (deviation applied), degrees; null when invalid.
+    pub mheading: Option<f64>,
+    pub pitch: f64,
+    pub roll: f64,
+    /// Degrees east positive; null when unknown.
+    pub declination: Option<f64>,
+    pub declination_source: DeclinationSource,
+    pub deviation: f64,
+    /// Rate of turn, degrees per minute, + to starboard.
+    pub rot: Option<f64>,
+    pub heading_sigma: f64,
+    pub field_ut: f64,
+    pub dip: f64,
+    pub mag_st: String,
+    pub pitch_st: String,
+    pub roll_st: String,
+    pub flags: Vec<String>,
+}
+
+impl Att {
+    /// The published form of one core report: headings, angles and field
+    /// to 0.01, rate of turn to 0.1 degree per minute.
+    pub fn from_attitude(a: &Attitude, unix_s: f64) -> Att {
+        let valid = a.heading_valid();
+        Att {
+            seq: a.seq,
+            time: iso8601_ms(unix_s),
+            heading: a
+                .heading_deg
+                .filter(|_| valid)
+                .map(|h| round_heading(h, 0.01)),
+            mheading: valid.then(|| round_heading(a.mheading_deg, 0.01)),
+            pitch: round_to(a.pitch_deg, 0.01),
+            roll: round_to(a.roll_deg, 0.01),
+            declination: a.declination_deg.map(|d| round_to(d, 0.01)),
+            declination_source: a.declination_source,
+            deviation: round_to(a.deviation_deg, 0.01),
+            rot: a.rot_dpm.map(|r| round_to(r, 0.1)),
+            heading_sigma: round_to(a.heading_sigma_deg, 0.01),
+            field_ut: round_to(a.field_ut, 0.01),
+            dip: round_to(a.dip_deg, 0.01),
+            mag_st: a.mag_st.as_char().to_string(),
+            pitch_st: a.pitch_st.as_char().to_string(),
+            roll_st: a.roll_st.as_char().to_string(),
+            flags: a.flags.names().iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    pub fn from_published(p: &Published) -> Att {
+        Att::from_attitude(&p.att, p.unix_s)
+    }
+}
+
+/// The `SIM` report: the simulator's true values for the `ATT` report with
+/// the same `seq`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sim {
+    pub seq: u64,
+    pub time: String,
+    pub heading: f64,
+    pub mheading: f64,
+    pub pitch: f64,
+    pub roll: f64,
+}
+
+impl Sim {
+    pub fn from_truth(seq: u64, truth: &Truth, unix_s: f64) -> Sim {
+        Sim {
+            seq,
+            time: iso8601_ms(unix_s),
+            heading: round_heading(truth.heading_deg, 0.01),
+            mheading: round_heading(truth.mheading_deg, 0.01),
+            pitch: round_to(truth.pitch_deg, 0.01),
+            roll: round_to(truth.roll_deg, 0.01),
+        }
+    }
+}
+
+/// The `VERSION` report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Version {
+    pub release: String,
+    pub proto: u32,
+}
+
+impl Version {
+    pub fn current() -> Version {
+        Version {
+            release: RELEASE.to_string(),
+            proto: PROTO_VERSION,
+        }
+    }
+}
+
+/// The `ERROR` report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorReply {
+    pub message: String,
+}
+
+/// The acquisition's health.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct SensorsStatus {
+    pub backend: String,
+    pub rate_hz: f64,
+    pub cycles: u64,
+    pub cycle_errors: u64,
+    pub overruns: u64,
+    pub last_error: Option<String>,
+    pub devices: Vec<DeviceStatus>,
+}
+
+/// The core's counters and offset tracker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CoreStatus {
+    pub mag_samples: u64,
+    pub tilt_samples: u64,
+    pub mag_rejected: u64,
+    pub tilt_rejected: u64,
+    pub offset_refreshes: u64,
+    pub offset_jumps: u64,
+    pub reports: u64,
+    /// Set/reset offset estimate per sensor axis, device units.
+    pub offset_estimate: Option<[f64; 3]>,
+    pub offset_rate_per_s: [f64; 3],
+}
+
+/// One subscriber of the report broadcast.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct PublisherStatus {
+    pub name: String,
+    pub received: u64,
+    /// Reports lost because this publisher fell behind.
+    pub dropped: u64,
+}
+
+/// The Unix socket server.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct SocketStatus {
+    pub path: String,
+    pub clients: u64,
+    pub max_clients: u64,
+    pub watchers: u64,
+    /// Connections refused because the cap was reached.
+    pub refused: u64,
+    /// Reports lost by slow watchers.
+    pub dropped: u64,
+    pub bad_requests: u64,
+}
+
+/// One NMEA sink.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct SinkStatus {
+    /// "tcp", "serial" or "udp".
+    pub kind: String,
+    /// Listen address, device path or target address.
+    pub address: String,
+    /// "ok", "reopening", ...
+    pub state: String,
+    pub clients: u64,
+    pub sent: u64,
+    pub dropped: u64,
+    pub errors: u64,
+    pub reopen_attempts: u64,
+    pub last_error: Option<String>,
+}
+
+/// Outputs: the socket, the NMEA sinks, and the broadcast's subscribers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct OutputsStatus {
+    pub socket: SocketStatus,
+    pub nmea: Vec<SinkStatus>,
+    pub publishers: Vec<PublisherStatus>,
+}
+
+/// The declination in use.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct DeclinationStatus {
+    pub deg: Option<f64>,
+    pub source: DeclinationSource,
+}
+
+/// The latest report, briefly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct LastReport {
+    pub seq: u64,
+    pub age_s: f64,
+    pub flags: Vec<String>,
+}
+
+/// The `STATUS` report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Status {
+    pub release: String,
+    pub proto: u32,
+    pub uptime_s: f64,
+    /// The configuration file in use.
+    pub config: String,
+    pub sensors: SensorsStatus,
+    pub core: CoreStatus,
+    /// Whether a hard/soft-iron calibration is active.
+    pub calibrated: bool,
+    pub declination: DeclinationStatus,
+    pub last_report: Option<LastReport>,
+    pub outputs: OutputsStatus,
+}
+
+/// Every reply, tagged by `class`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "class")]
+pub enum Reply {
+    #[serde(rename = "ATT")]
+    Att(Att),
+    #[serde(rename = "SIM")]
+    Sim(Sim),
+    #[serde(rename = "STATUS")]
+    Status(Box<Status>),
+    #[serde(rename = "VERSION")]
+    Version(Version),
+    #[serde(rename = "ERROR")]
+    Error(ErrorReply),
+}
+
+impl Reply {
+    pub fn error(message: impl Into<String>) -> Reply {
+        Reply::Error(ErrorReply {
+            message: message.into(),
+        })
+    }
+
+    /// The reply as one line, newline included.
+    pub fn to_line(&self) -> String {
+        // Serialising these plain structs cannot fail; fall back to an ERROR
+        // line rather than panicking if it ever did.
+        let mut s = serde_json::to_string(self).unwrap_or_else(|e| {
+            format!("{{\"class\":\"ERROR\",\"message\":\"cannot encode reply: {e}\"}}")
+        });
+        s.push('\n');
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::{Flags, StatusLetter};
+
+    fn attitude() -> Attitude {
+        Attitude {
+            seq: 1234,
+            t_s: 0.0,
+            heading_deg: Some(87.9049),
+            mheading_deg: 100.4951,
+            compass_heading_deg: 98.5,
+            pitch_deg: 1.5,
+            roll_deg: -2.004,
+            declination_deg: Some(-12.59),
+            declination_source: DeclinationSource::Fixed,
+            deviation_deg: 2.0,
+            rot_dpm: Some(12.04),
+            heading_sigma_deg: 0.4,
+            field_ut: 48.7,
+            dip_deg: 66.1,
+            field_body_ut: [0.0; 3],
+            raw_body_ut: [0.0; 3],
+            mag_st: StatusLetter::N,
+            pitch_st: StatusLetter::N,
+            roll_st: StatusLetter::N,
+            flags: Flags {
+                uncalibrated: true,
+                ..Flags::default()
+            },
+        }
+    }
+
+    #[test]
+    fn att_has_the_contract_fields_and_values() {
+        let att = Att::from_attitude(&attitude(), 1_797_224_400.0);
+        let v = serde_json::to_value(Reply::Att(att)).unwrap();
+        assert_eq!(v["class"], "ATT");
+        assert_eq!(v["seq"], 1234);
+        assert_eq!(v["time"], "2026-12-14T05:00:00.000Z");
+        assert_eq!(v["heading"], 87.9);
+        assert_eq!(v["mheading"], 100.5);
+        assert_eq!(v["pitch"], 1.5);
+        assert_eq!(v["roll"], -2.0);
+        assert_eq!(v["declination"], -12.59);
+        assert_eq!(v["declination_source"], "fixed");
+        assert_eq!(v["deviation"], 2.0);
+        assert_eq!(v["rot"], 12.0);
+        assert_eq!(v["heading_sigma"], 0.4);
+        assert_eq!(v["field_ut"], 48.7);
+        assert_eq!(v["dip"], 66.1);
+        assert_eq!(v["mag_st"], "N");
+        assert_eq!(v["flags"], serde_json::json!(["uncalibrated"]));
+        let keys: Vec<&String> = v.as_object().unwrap().keys().collect();
+        assert_eq!(keys.len(), 18, "{keys:?}");
+    }
+
+    #[test]
+    fn unknown_heading_is_null_not_zero() {
+        let mut a = attitude();
+        a.heading_deg = None;
+        a.declination_deg = None;
+        let v = serde_json::to_value(Att::from_attitude(&a, 0.0)).unwrap();
+        assert!(v["heading"].is_null());
+        assert!(v["declination"].is_null());
+        assert_eq!(v["mheading"], 100.5);
+        a.flags.heading_invalid = true;
+        a.heading_deg = Some(10.0);
+        let v = serde_json::to_value(Att::from_attitude(&a, 0.0)).unwrap();
+        assert!(v["heading"].is_null());
+        assert!(v["mheading"].is_null());
+        assert_eq!(v["flags"], serde_json::json!(["uncalibrated", "heading_invalid"]));
+    }
+
+    #[test]
+    fn headings_round_into_0_360() {
+        assert_eq!(round_heading(359.996, 0.01), 0.0);
+        assert_eq!(round_heading(359.994, 0.01), 359.99);
+        assert_eq!(round_heading(-0.001, 0.01), 0.0);
+        assert_eq!(round_to(-0.004, 0.01), 0.0);
+        assert!(round_to(-0.004, 0.01).is_sign_positive());
+        assert_eq!(round_to(0.1 * 3.0, 0.1), 0.3);
+    }
+
+    #[test]
+    fn time_has_milliseconds_and_round_trips() {
+        assert_eq!(iso8601_ms(0.0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(iso8601_ms(1_797_224_400.1234), "2026-12-14T05:00:00.123Z");
+        let t = parse_iso8601("2026-12-14T05:00:00.123Z").unwrap();
+        assert!((t - 1_797_224_400.123).abs() < 1e-6);
+    }
+
+    #[test]
+    fn requests_parse_with_clear_errors() {
+        assert_eq!(Request::parse(r#"{"cmd":"poll"}"#), Ok(Request::Poll));
+        assert_eq!(
+            Request::parse(r#"{"cmd":"watch","rate_hz":2}"#),
+            Ok(Request::Watch {
+                enable: true,
+                rate_hz: Some(2.0)
+            })
+        );
+        assert_eq!(
+            Request::parse(r#"{"cmd":"watch","enable":false}"#),
+            Ok(Request::Watch {
+                enable: false,
+                rate_hz: None
+            })
+        );
+        let cal = Request::parse(r#"{"cmd":"calibrate","action":"commit","profile":"motor-on"}"#)
+            .unwrap();
+        assert!(cal.is_state_changing());
+        match cal {
+            Request::Calibrate { action, args } => {
+                assert_eq!(action, "commit");
+                assert_eq!(args["profile"], "motor-on");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(!Request::parse(r#"{"cmd":"calibrate","action":"status"}"#)
+            .unwrap()
+            .is_state_changing());
+        assert!(Request::parse("{oops").unwrap_err().starts_with("bad JSON"));
+        assert_eq!(
+            Request::parse(r#"{"cmd":"fly"}"#).unwrap_err(),
+            "unknown command \"fly\"; known: poll, watch, status, version, calibrate"
+        );
+        assert_eq!(Request::parse(r#"{"x":1}"#).unwrap_err(), "missing \"cmd\"");
+        assert!(Request::parse(r#"{"cmd":"watch","rate_hz":"fast"}"#)
+            .unwrap_err()
+            .starts_with("bad \"watch\" request"));
+    }
+
+    #[test]
+    fn replies_round_trip() {
+        let r = Reply::Version(Version::current());
+        let line = r.to_line();
+        assert!(line.ends_with('\n'));
+        assert!(line.starts_with(r#"{"class":"VERSION","release":""#));
+        let back: Reply = serde_json::from_str(line.trim_end()).unwrap();
+        assert_eq!(back, r);
+        let st = Reply::Status(Box::default());
+        let back: Reply = serde_json::from_str(st.to_line().trim_end()).unwrap();
+        assert_eq!(back, st);
+    }
+}

@@ -1,1 +1,527 @@
-//! recording (in progress)
+//! Recordings: CSV files with one header line per `docs/interfaces.md`
+//! ("Recordings"), written by `compassd --record` and read by `compassctl
+//! replay`, and the offline replay of a recording through the core.
+//!
+//! The reader accepts the header variants found in the wild (`t_s,x_gauss,
+//! y_gauss,z_gauss`, `x,y,z`, `t,mx,my,mz,ax,ay,az`, ...), converts a field
+//! whose unit is named in the header to microtesla, and reports errors with
+//! the file and line. A small hand-written reader, because the format is a
+//! header and numbers, and the errors must name the column and line.
+//!
+//! Also reads calibration files (`offset_ut` and `matrix`, TOML or JSON)
+//! for the offline tools.
+
+use std::io::Write;
+use std::path::Path;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::Deserialize;
+
+use crate::core::{Attitude, Compass, CompassConfig, IronCorrection, MagSample, TiltSample};
+
+/// Time step assumed for rows of a file without a time column, seconds.
+pub const DEFAULT_ROW_PERIOD_S: f64 = 0.1;
+
+/// One row of a recording.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    pub t_s: f64,
+    /// The field, sensor frame, in microtesla when the header names a unit,
+    /// else in the file's own unit.
+    pub mag: [f64; 3],
+    /// Accelerometer specific force, any unit, +1 g on the axis pointing up.
+    pub accel: Option<[f64; 3]>,
+    /// Euler pitch and roll, degrees.
+    pub pitch_roll_deg: Option<(f64, f64)>,
+    /// A known heading for a compass swing, degrees.
+    pub heading_ref_deg: Option<f64>,
+}
+
+/// A parsed recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    pub rows: Vec<Row>,
+    /// The field unit the header named ("gauss", "ut", ...), if any.
+    pub mag_unit: Option<String>,
+    /// Header columns that were not understood and were ignored.
+    pub ignored_columns: Vec<String>,
+}
+
+/// Why a recording or calibration file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("{file}: {message}")]
+    File { file: String, message: String },
+    #[error("{file}:{line}: {message}")]
+    Line {
+        file: String,
+        line: usize,
+        message: String,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Role {
+    Time(f64),
+    Mag(usize, f64),
+    Accel(usize),
+    Pitch,
+    Roll,
+    HeadingRef,
+}
+
+/// Splits `x_gauss` into ("x", Some("gauss")); only known unit suffixes split.
+fn split_unit(name: &str) -> (&str, Option<&str>) {
+    const UNITS: &[&str] = &[
+        "s", "ms", "gauss", "ga", "mg", "ut", "nt", "g", "mps2", "deg", "counts",
+    ];
+    if let Some((base, unit)) = name.rsplit_once('_') {
+        if UNITS.contains(&unit) && !base.is_empty() {
+            return (base, Some(unit));
+        }
+    }
+    (name, None)
+}
+
+/// Microtesla per unit of a field column.
+fn field_scale(unit: Option<&str>) -> Option<f64> {
+    match unit {
+        None | Some("counts") => Some(1.0),
+        Some("gauss") | Some("ga") => Some(100.0),
+        Some("mg") => Some(0.1),
+        Some("ut") => Some(1.0),
+        Some("nt") => Some(0.001),
+        _ => None,
+    }
+}
+
+fn role_of(column: &str) -> Option<Role> {
+    let lower = column.trim().to_ascii_lowercase();
+    let (base, unit) = split_unit(&lower);
+    let axis = |c: char| match c {
+        'x' => Some(0),
+        'y' => Some(1),
+        'z' => Some(2),
+        _ => None,
+    };
+    match base {
+        "t" | "time" | "timestamp" => {
+            return match unit {
+                None | Some("s") => Some(Role::Time(1.0)),
+                Some("ms") => Some(Role::Time(0.001)),
+                _ => None,
+            }
+        }
+        "pitch" => return Some(Role::Pitch),
+        "roll" => return Some(Role::Roll),
+        "heading_ref" => return Some(Role::HeadingRef),
+        _ => {}
+    }
+    // A bare axis is the magnetometer unless its unit is gravity.
+    if base.len() == 1 {
+        let a = axis(base.chars().next()?)?;
+        return if unit == Some("g") || unit == Some("mps2") {
+            Some(Role::Accel(a))
+        } else {
+            Some(Role::Mag(a, field_scale(unit)?))
+        };
+    }
+    let last = base.chars().last()?;
+    let stem = base[..base.len() - 1].trim_end_matches('_');
+    let a = axis(last)?;
+    match stem {
+        "m" | "mag" => Some(Role::Mag(a, field_scale(unit)?)),
+        "a" | "acc" | "accel" => Some(Role::Accel(a)),
+        _ => None,
+    }
+}
+
+/// Reads a recording from a file.
+pub fn read_file(path: &Path) -> Result<Recording, RecordingError> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| RecordingError::File {
+        file: name.clone(),
+        message: format!("cannot read: {}", crate::daemon::config::io_message(&e)),
+    })?;
+    parse(&name, &text)
+}
+
+/// Parses recording text; `name` is used in errors.
+pub fn parse(name: &str, text: &str) -> Result<Recording, RecordingError> {
+    let file_err = |message: String| RecordingError::File {
+        file: name.to_string(),
+        message,
+    };
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let Some((header_line, header)) = lines.next() else {
+        return Err(file_err("empty: expected a header line like t,mx,my,mz".into()));
+    };
+    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
+    let mut roles = Vec::with_capacity(columns.len());
+    let mut ignored = Vec::new();
+    let mut mag_unit = None;
+    for c in &columns {
+        let r = role_of(c);
+        if r.is_none() {
+            ignored.push(c.to_string());
+        }
+        if let Some(Role::Mag(..)) = r {
+            let lower = c.to_ascii_lowercase();
+            mag_unit = split_unit(&lower).1.map(str::to_string);
+        }
+        roles.push(r);
+    }
+    let has = |pred: &dyn Fn(&Role) -> bool| roles.iter().flatten().filter(|r| pred(r)).count();
+    for a in 0..3 {
+        let n = has(&|r| matches!(r, Role::Mag(i, _) if *i == a));
+        if n != 1 {
+            return Err(RecordingError::Line {
+                file: name.to_string(),
+                line: header_line,
+                message: format!(
+                    "header {header:?}: expected one magnetometer column per axis \
+                     (mx,my,mz or x,y,z, optionally with a unit such as x_gauss)"
+                ),
+            });
+        }
+    }
+    let accel_cols = has(&|r| matches!(r, Role::Accel(_)));
+    if accel_cols != 0 && accel_cols != 3 {
+        return Err(RecordingError::Line {
+            file: name.to_string(),
+            line: header_line,
+            message: format!("header {header:?}: accelerometer columns need all of ax,ay,az"),
+        });
+    }
+    let pitch_roll = (has(&|r| *r == Role::Pitch), has(&|r| *r == Role::Roll));
+    if pitch_roll.0 != pitch_roll.1 {
+        return Err(RecordingError::Line {
+            file: name.to_string(),
+            line: header_line,
+            message: format!("header {header:?}: pitch and roll come together"),
+        });
+    }
+
+    let mut rows = Vec::new();
+    for (line, l) in lines {
+        let fields: Vec<&str> = l.split(',').map(str::trim).collect();
+        if fields.len() != columns.len() {
+            return Err(RecordingError::Line {
+                file: name.to_string(),
+                line,
+                message: format!(
+                    "expected {} fields ({header}), found {}",
+                    columns.len(),
+                    fields.len()
+                ),
+            });
+        }
+        let mut row = Row {
+            t_s: rows.len() as f64 * DEFAULT_ROW_PERIOD_S,
+            mag: [0.0; 3],
+            accel: None,
+            pitch_roll_deg: None,
+            heading_ref_deg: None,
+        };
+        let mut accel = [0.0; 3];
+        let (mut pitch, mut roll) = (0.0, 0.0);
+        for ((field, role), column) in fields.iter().zip(&roles).zip(&columns) {
+            let Some(role) = role else { continue };
+            let v: f64 = match field.parse::<f64>() {
+                Ok(v) if v.is_finite() => v,
+                _ => {
+                    return Err(RecordingError::Line {
+                        file: name.to_string(),
+                        line,
+                        message: format!("column {column}: {field:?} is not a number"),
+                    })
+                }
+            };
+            match *role {
+                Role::Time(scale) => row.t_s = v * scale,
+                Role::Mag(a, scale) => row.mag[a] = v * scale,
+                Role::Accel(a) => accel[a] = v,
+                Role::Pitch => pitch = v,
+                Role::Roll => roll = v,
+                Role::HeadingRef => row.heading_ref_deg = Some(v),
+            }
+        }
+        if accel_cols == 3 {
+            row.accel = Some(accel);
+        }
+        if pitch_roll.0 > 0 {
+            row.pitch_roll_deg = Some((pitch, roll));
+        }
+        rows.push(row);
+    }
+    Ok(Recording {
+        rows,
+        mag_unit,
+        ignored_columns: ignored,
+    })
+}
+
+/// Runs rows through the core: the same pipeline as the daemon, one report
+/// per row. Tilt comes from `ax,ay,az` when present, else from `pitch,roll`;
+/// without either the core assumes level and flags `tilt_stale`.
+pub fn replay(rows: &[Row], cfg: CompassConfig) -> Vec<Attitude> {
+    let mut compass = Compass::new(cfg);
+    let mut out = Vec::with_capacity(rows.len());
+    for r in rows {
+        if let Some(a) = r.accel {
+            compass.handle_tilt(TiltSample::Accel(a), r.t_s);
+        } else if let Some((pitch_deg, roll_deg)) = r.pitch_roll_deg {
+            compass.handle_tilt(
+                TiltSample::Euler {
+                    pitch_deg,
+                    roll_deg,
+                },
+                r.t_s,
+            );
+        }
+        compass.handle_mag(MagSample::FieldUt(r.mag), r.t_s);
+        while let Some(a) = compass.poll_report() {
+            out.push(a);
+        }
+        // Strap requests mean nothing offline.
+        while compass.poll_action().is_some() {}
+    }
+    out
+}
+
+/// Writes recordings: `t,mx,my,mz,pitch,roll` with the core's field after
+/// set/reset and mounting (body frame, microtesla, before calibration) and
+/// its tilt. Replay such a file with the identity mounting.
+pub struct Writer<W: Write> {
+    out: W,
+}
+
+/// The header the writer emits.
+pub const WRITER_HEADER: &str = "t,mx,my,mz,pitch,roll";
+
+impl<W: Write> Writer<W> {
+    pub fn new(mut out: W) -> std::io::Result<Writer<W>> {
+        writeln!(out, "{WRITER_HEADER}")?;
+        Ok(Writer { out })
+    }
+
+    pub fn write(&mut self, a: &Attitude) -> std::io::Result<()> {
+        let [x, y, z] = a.raw_body_ut;
+        writeln!(
+            self.out,
+            "{:.6},{x:.4},{y:.4},{z:.4},{:.4},{:.4}",
+            a.t_s, a.pitch_deg, a.roll_deg
+        )
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+/// A hard/soft-iron calibration file: `m = matrix * (h - offset_ut)` in the
+/// body frame, as TOML or JSON.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    pub offset_ut: [f64; 3],
+    /// Row-major 3x3 soft-iron matrix.
+    pub matrix: [[f64; 3]; 3],
+    #[serde(default)]
+    pub residual_ut: f64,
+}
+
+impl CalibrationFile {
+    pub fn iron(&self) -> IronCorrection {
+        let m = self.matrix;
+        IronCorrection {
+            offset_ut: Vector3::from(self.offset_ut),
+            matrix: Matrix3::new(
+                m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2],
+            ),
+            residual_ut: self.residual_ut,
+        }
+    }
+}
+
+/// Reads a calibration file: JSON when it starts with `{`, TOML otherwise.
+pub fn load_calibration(path: &Path) -> Result<IronCorrection, RecordingError> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| RecordingError::File {
+        file: name.clone(),
+        message: format!("cannot read: {}", crate::daemon::config::io_message(&e)),
+    })?;
+    parse_calibration(&name, &text)
+}
+
+/// Parses calibration text; `name` is used in errors.
+pub fn parse_calibration(name: &str, text: &str) -> Result<IronCorrection, RecordingError> {
+    let cal: CalibrationFile = if text.trim_start().starts_with('{') {
+        serde_json::from_str(text).map_err(|e| RecordingError::Line {
+            file: name.to_string(),
+            line: e.line(),
+            message: e.to_string(),
+        })?
+    } else {
+        toml::from_str(text).map_err(|e| RecordingError::Line {
+            file: name.to_string(),
+            line: e
+                .span()
+                .map(|s| crate::daemon::config::line_of(text, s.start))
+                .unwrap_or(1),
+            message: e.message().trim().to_string(),
+        })?
+    };
+    if !cal
+        .offset_ut
+        .iter()
+        .chain(cal.matrix.iter().flatten())
+        .all(|v| v.is_finite())
+    {
+        return Err(RecordingError::File {
+            file: name.to_string(),
+            message: "offset_ut and matrix must be finite numbers".into(),
+        });
+    }
+    Ok(cal.iron())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mag");
+
+    #[test]
+    fn header_variants_map_to_roles() {
+        let r = parse("a.csv", "t_s,x_gauss,y_gauss,z_gauss\n0.5,0.2,-0.1,0.4\n").unwrap();
+        assert_eq!(r.rows.len(), 1);
+        assert_eq!(r.rows[0].t_s, 0.5);
+        assert_eq!(r.rows[0].mag, [20.0, -10.0, 40.0]);
+        assert_eq!(r.mag_unit.as_deref(), Some("gauss"));
+        let r = parse("b.csv", "x,y,z\n1,2,3\n4,5,6\n").unwrap();
+        assert_eq!(r.rows[1].t_s, DEFAULT_ROW_PERIOD_S);
+        assert_eq!(r.rows[1].mag, [4.0, 5.0, 6.0]);
+        let r = parse(
+            "c.csv",
+            "t,mx,my,mz,ax,ay,az,heading_ref,note\n1,10,20,30,0,0,1,90,x\n",
+        )
+        .unwrap();
+        assert_eq!(r.rows[0].accel, Some([0.0, 0.0, 1.0]));
+        assert_eq!(r.rows[0].heading_ref_deg, Some(90.0));
+        assert_eq!(r.ignored_columns, vec!["note".to_string()]);
+        let r = parse("d.csv", "t,mx,my,mz,pitch,roll\n0,1,2,3,4.5,-6\n").unwrap();
+        assert_eq!(r.rows[0].pitch_roll_deg, Some((4.5, -6.0)));
+    }
+
+    #[test]
+    fn errors_name_file_and_line() {
+        let e = parse("a.csv", "t,mx,my,mz\n0,1,2,3\n\n0.1,1,2\n").unwrap_err();
+        assert_eq!(e.to_string(), "a.csv:4: expected 4 fields (t,mx,my,mz), found 3");
+        let e = parse("a.csv", "t,mx,my,mz\n0,1,x2,3\n").unwrap_err();
+        assert_eq!(e.to_string(), "a.csv:2: column my: \"x2\" is not a number");
+        let e = parse("acc.csv", "t_s,x_g,y_g,z_g\n0,0,0,-1\n").unwrap_err();
+        assert!(e.to_string().starts_with("acc.csv:1: header"), "{e}");
+        assert!(parse("e.csv", "").unwrap_err().to_string().starts_with("e.csv: empty"));
+    }
+
+    #[test]
+    fn writer_output_reads_back() {
+        let a = Attitude {
+            seq: 1,
+            t_s: 1.25,
+            heading_deg: None,
+            mheading_deg: 10.0,
+            compass_heading_deg: 10.0,
+            pitch_deg: 2.5,
+            roll_deg: -1.0,
+            declination_deg: None,
+            declination_source: Default::default(),
+            deviation_deg: 0.0,
+            rot_dpm: None,
+            heading_sigma_deg: 0.1,
+            field_ut: 50.0,
+            dip_deg: 65.0,
+            field_body_ut: [0.0; 3],
+            raw_body_ut: [21.1309, -3.0, 45.3154],
+            mag_st: Default::default(),
+            pitch_st: Default::default(),
+            roll_st: Default::default(),
+            flags: Default::default(),
+        };
+        let mut w = Writer::new(Vec::new()).unwrap();
+        w.write(&a).unwrap();
+        let text = String::from_utf8(w.into_inner()).unwrap();
+        assert_eq!(text, "t,mx,my,mz,pitch,roll\n1.250000,21.1309,-3.0000,45.3154,2.5000,-1.0000\n");
+        let r = parse("w.csv", &text).unwrap();
+        assert_eq!(r.rows[0].mag, a.raw_body_ut);
+        assert_eq!(r.rows[0].pitch_roll_deg, Some((2.5, -1.0)));
+    }
+
+    #[test]
+    fn replay_of_a_level_turn_gives_known_headings() {
+        // Level, 50 uT at dip 65: heading h has body field (H cos h, -H sin h, Z).
+        let (h, z) = (50.0 * 65f64.to_radians().cos(), 50.0 * 65f64.to_radians().sin());
+        let rows: Vec<Row> = (0..8)
+            .map(|k| {
+                let hd = (k as f64 * 45.0).to_radians();
+                Row {
+                    t_s: k as f64,
+                    mag: [h * hd.cos(), -h * hd.sin(), z],
+                    accel: Some([0.0, 0.0, -1.0]),
+                    pitch_roll_deg: None,
+                    heading_ref_deg: None,
+                }
+            })
+            .collect();
+        let out = replay(&rows, CompassConfig::default());
+        assert_eq!(out.len(), 8);
+        for (k, a) in out.iter().enumerate() {
+            let err = Compass::heading_error(a.mheading_deg, k as f64 * 45.0);
+            assert!(err.abs() < 1e-9, "row {k}: {}", a.mheading_deg);
+            assert!(!a.flags.tilt_stale);
+            assert!((a.dip_deg - 65.0).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn real_recordings_parse_in_place() {
+        if !Path::new(DATA).is_dir() {
+            eprintln!("skipping: ../shared/data not found");
+            return;
+        }
+        let r = read_file(&Path::new(DATA).join("full-sphere-mag.csv")).unwrap();
+        assert_eq!(r.rows.len(), 8190);
+        assert_eq!(r.rows[0].t_s, 0.012559);
+        // 0.241284 gauss = 24.1284 uT.
+        assert!((r.rows[0].mag[0] - 24.1284).abs() < 1e-9);
+        let r = read_file(&Path::new(DATA).join("mpu9250-mag3_raw.csv")).unwrap();
+        assert_eq!(r.rows.len(), 541);
+        assert_eq!(r.rows[0].mag, [9996.0, -9059.0, 5700.0]);
+        let e = read_file(&Path::new(DATA).join("full-sphere-accel.csv")).unwrap_err();
+        assert!(e.to_string().contains("full-sphere-accel.csv:1: header"), "{e}");
+    }
+
+    #[test]
+    fn calibration_files_in_toml_and_json() {
+        let t = "offset_ut = [1.0, 2.0, 3.0]\nmatrix = [[1.1, 0, 0], [0, 0.9, 0], [0, 0, 1]]\n";
+        let c = parse_calibration("c.toml", t).unwrap();
+        assert_eq!(c.offset_ut, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(c.matrix[(0, 0)], 1.1);
+        assert_eq!(c.matrix[(1, 1)], 0.9);
+        let j = r#"{"offset_ut":[1,2,3],"matrix":[[1,0.05,0],[0.05,1,0],[0,0,1]],"residual_ut":0.2}"#;
+        let c = parse_calibration("c.json", j).unwrap();
+        assert_eq!(c.matrix[(0, 1)], 0.05);
+        assert_eq!(c.residual_ut, 0.2);
+        let e = parse_calibration("c.toml", "offset_ut = [1, 2]\nmatrix = 3\n").unwrap_err();
+        assert!(e.to_string().starts_with("c.toml:1: "), "{e}");
+    }
+}

@@ -1,1 +1,539 @@
-//! daemon (in progress)
+//! The daemon: the tokio shell around the acquisition thread and the core.
+//! It binds the outputs, starts acquisition, fans reports out to the
+//! publishers (Unix socket, NMEA encoder and sinks, recorder, the `poll`
+//! cache) through one broadcast channel, reloads on SIGHUP, and stops
+//! cleanly on SIGTERM/SIGINT, removing its socket.
+//!
+//! The sensor loop never waits on a publisher: the broadcast drops old
+//! reports for a subscriber that falls behind, and each subscriber counts
+//! its own losses for `STATUS`. Nothing here computes a number: that is the
+//! core's job.
+
+pub mod backend;
+pub mod config;
+pub mod nmea_out;
+pub mod rate;
+pub mod socket;
+pub mod status;
+
+use std::future::Future;
+use std::io::BufWriter;
+use std::net::ToSocketAddrs;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::net::{TcpListener, UdpSocket, UnixListener};
+use tokio::sync::{broadcast, watch};
+
+use crate::acquisition::{self, CoreCommand, Published};
+use crate::core::{Compass, DeclinationSource};
+use crate::protocol::DeclinationStatus;
+use crate::recording;
+
+use config::{io_message, ConfigError, Loaded};
+use nmea_out::NmeaSettings;
+use status::{Live, PublisherCounters, Shared, SinkCounters, SocketCounters};
+
+/// Reports buffered per subscriber before the slowest loses the oldest.
+pub const REPORT_CHANNEL_CAPACITY: usize = 256;
+/// Sentences buffered per NMEA sink.
+pub const SENTENCE_CHANNEL_CAPACITY: usize = 256;
+
+/// Why the daemon could not start (or stopped with an error). Each message
+/// names the key or option and the address, path or group concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("socket.path {path}: {message}")]
+    Socket { path: String, message: String },
+    #[error("{key} {name}: {message}")]
+    Group {
+        key: &'static str,
+        name: String,
+        message: String,
+    },
+    #[error("nmea.tcp.listen {addr}: cannot bind: {message}")]
+    Tcp { addr: String, message: String },
+    #[error("nmea.serial.path {path}: cannot open: {message}")]
+    Serial { path: String, message: String },
+    #[error("nmea.udp.target {target}: {message}")]
+    Udp { target: String, message: String },
+    #[error("--record {path}: {message}")]
+    Record { path: String, message: String },
+    #[error("cannot start: {0}")]
+    Start(String),
+}
+
+impl DaemonError {
+    /// One line per problem.
+    pub fn lines(&self) -> Vec<String> {
+        self.to_string().lines().map(str::to_string).collect()
+    }
+}
+
+/// What `run` needs besides the shutdown future.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub loaded: Loaded,
+    /// Write a recording of every report here.
+    pub record: Option<PathBuf>,
+}
+
+/// Resolves when the shutdown flag is raised (or its sender is gone).
+pub async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|v| *v).await;
+}
+
+/// Resolves on SIGTERM or SIGINT.
+pub async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let term = signal(SignalKind::terminate());
+    let int = signal(SignalKind::interrupt());
+    match (term, int) {
+        (Ok(mut t), Ok(mut i)) => {
+            tokio::select! {
+                _ = t.recv() => tracing::info!("SIGTERM: stopping"),
+                _ = i.recv() => tracing::info!("SIGINT: stopping"),
+            }
+        }
+        _ => {
+            tracing::warn!("cannot install SIGTERM/SIGINT handlers; stopping on Ctrl-C only");
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}
+
+/// Runs the daemon on a two-worker tokio runtime until `shutdown` resolves.
+pub fn run(
+    opts: RunOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), DaemonError> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("compassd-rt")
+        .build()
+        .map_err(|e| DaemonError::Start(format!("tokio runtime: {}", io_message(&e))))?;
+    let result = rt.block_on(serve(opts, shutdown));
+    rt.shutdown_timeout(Duration::from_secs(1));
+    result
+}
+
+fn bind_tcp(addr: &str) -> Result<std::net::TcpListener, DaemonError> {
+    let fail = |message: String| DaemonError::Tcp {
+        addr: addr.to_string(),
+        message,
+    };
+    let addrs: Vec<_> = addr
+        .to_socket_addrs()
+        .map_err(|e| fail(io_message(&e)))?
+        .collect();
+    let mut last = fail("no address".into());
+    for a in addrs {
+        match std::net::TcpListener::bind(a) {
+            Ok(l) => {
+                l.set_nonblocking(true).map_err(|e| fail(io_message(&e)))?;
+                return Ok(l);
+            }
+            Err(e) => last = fail(io_message(&e)),
+        }
+    }
+    Err(last)
+}
+
+fn bind_udp(target: &str) -> Result<(std::net::UdpSocket, std::net::SocketAddr), DaemonError> {
+    let fail = |message: String| DaemonError::Udp {
+        target: target.to_string(),
+        message,
+    };
+    let addr = target
+        .to_socket_addrs()
+        .map_err(|e| fail(format!("cannot resolve: {}", io_message(&e))))?
+        .next()
+        .ok_or_else(|| fail("cannot resolve: no address".into()))?;
+    let local = if addr.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
+    let sock = std::net::UdpSocket::bind(local)
+        .map_err(|e| fail(format!("cannot bind a local socket: {}", io_message(&e))))?;
+    // Broadcast targets (x.x.x.255) need SO_BROADCAST; harmless otherwise.
+    let _ = sock.set_broadcast(true);
+    sock.set_nonblocking(true)
+        .map_err(|e| fail(io_message(&e)))?;
+    Ok((sock, addr))
+}
+
+/// The daemon inside a runtime: binds every output first (so that a bad
+/// address fails before anything runs), then starts acquisition and the
+/// publishers, and serves until `shutdown`.
+pub async fn serve(
+    opts: RunOptions,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), DaemonError> {
+    let mut loaded = opts.loaded;
+    let cfg = loaded.config.clone();
+    let (source, compass_cfg) = backend::build_source(&cfg)?;
+    let sensor_period_s = source.period_s();
+    let admin_gid = cfg
+        .socket
+        .admin_group
+        .as_deref()
+        .map(|g| socket::resolve_group("socket.admin_group", g))
+        .transpose()?;
+
+    // Outputs.
+    let (std_unix, socket_file) = socket::bind(&cfg.socket)?;
+    let unix = UnixListener::from_std(std_unix).map_err(|e| DaemonError::Socket {
+        path: cfg.socket.path.display().to_string(),
+        message: io_message(&e),
+    })?;
+    let tcp = if cfg.nmea.tcp.listen.is_empty() {
+        None
+    } else {
+        let l = bind_tcp(&cfg.nmea.tcp.listen)?;
+        Some(TcpListener::from_std(l).map_err(|e| DaemonError::Tcp {
+            addr: cfg.nmea.tcp.listen.clone(),
+            message: io_message(&e),
+        })?)
+    };
+    let serial = if cfg.nmea.serial.path.is_empty() {
+        None
+    } else {
+        Some(
+            nmea_out::open_serial(&cfg.nmea.serial.path, cfg.nmea.serial.baud).map_err(|e| {
+                DaemonError::Serial {
+                    path: cfg.nmea.serial.path.clone(),
+                    message: e,
+                }
+            })?,
+        )
+    };
+    let udp = if cfg.nmea.udp.target.is_empty() {
+        None
+    } else {
+        let (s, target) = bind_udp(&cfg.nmea.udp.target)?;
+        let s = UdpSocket::from_std(s).map_err(|e| DaemonError::Udp {
+            target: cfg.nmea.udp.target.clone(),
+            message: io_message(&e),
+        })?;
+        Some((s, target))
+    };
+    let record = match &opts.record {
+        None => None,
+        Some(p) => {
+            let f = std::fs::File::create(p).map_err(|e| DaemonError::Record {
+                path: p.display().to_string(),
+                message: format!("cannot create: {}", io_message(&e)),
+            })?;
+            let w = recording::Writer::new(BufWriter::new(f)).map_err(|e| DaemonError::Record {
+                path: p.display().to_string(),
+                message: io_message(&e),
+            })?;
+            Some((p.display().to_string(), w))
+        }
+    };
+
+    // Acquisition.
+    let (tx, template_rx) = broadcast::channel::<Arc<Published>>(REPORT_CHANNEL_CAPACITY);
+    let calibrated = compass_cfg.iron.is_some();
+    let declination = DeclinationStatus {
+        deg: compass_cfg.declination.map(|d| d.0),
+        source: compass_cfg
+            .declination
+            .map(|d| d.1)
+            .unwrap_or(DeclinationSource::None),
+    };
+    let acq = acquisition::spawn(source, Compass::new(compass_cfg), tx.clone())
+        .map_err(|e| DaemonError::Start(format!("acquisition thread: {}", io_message(&e))))?;
+
+    let (latest_tx, latest_rx) = watch::channel::<Option<Arc<Published>>>(None);
+    let shared = Arc::new(Shared {
+        started: Instant::now(),
+        config_name: loaded.source.name.clone(),
+        backend: cfg.sensors.backend.clone(),
+        rate_hz: cfg.sensors.rate_hz,
+        socket_path: cfg.socket.path.display().to_string(),
+        max_clients: cfg.socket.max_clients as u64,
+        acq: acq.status.clone(),
+        socket: SocketCounters::default(),
+        publishers: Mutex::new(Vec::new()),
+        sinks: Mutex::new(Vec::new()),
+        latest: latest_rx,
+        live: Mutex::new(Live {
+            declination,
+            calibrated,
+        }),
+        admin_gid,
+        admin_group: cfg.socket.admin_group.clone(),
+    });
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut tasks = tokio::task::JoinSet::new();
+
+    // The poll cache.
+    {
+        let mut rx = template_rx.resubscribe();
+        let counters = shared.add_publisher("latest");
+        let mut stop = stop_rx.clone();
+        tasks.spawn(async move {
+            loop {
+                let m = tokio::select! {
+                    _ = stopped(&mut stop) => return,
+                    m = rx.recv() => m,
+                };
+                match m {
+                    Ok(p) => {
+                        counters.received.fetch_add(1, Ordering::Relaxed);
+                        latest_tx.send_replace(Some(p));
+                    }
+                    Err(broadcast::error::RecvError::Lagged(k)) => {
+                        counters.dropped.fetch_add(k, Ordering::Relaxed);
+                    }
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+            }
+        });
+    }
+
+    // NMEA: the encoder and its sinks.
+    let (settings_tx, settings_rx) = watch::channel(NmeaSettings::from_config(&cfg.nmea));
+    let stop_threads = Arc::new(AtomicBool::new(false));
+    let mut threads = Vec::new();
+    if tcp.is_some() || serial.is_some() || udp.is_some() {
+        let (sent_tx, sent_template) = broadcast::channel::<Arc<str>>(SENTENCE_CHANNEL_CAPACITY);
+        if let Some(listener) = tcp {
+            let stats = SinkCounters::new("tcp", &cfg.nmea.tcp.listen);
+            shared.add_sink(stats.clone());
+            let sent_tx = sent_tx.clone();
+            tasks.spawn(nmea_out::tcp_server(
+                listener,
+                cfg.nmea.tcp.max_clients,
+                sent_tx,
+                stats,
+                stop_rx.clone(),
+            ));
+        }
+        if let Some(port) = serial {
+            let stats = SinkCounters::new("serial", &cfg.nmea.serial.path);
+            shared.add_sink(stats.clone());
+            let h = nmea_out::spawn_serial(
+                port,
+                cfg.nmea.serial.path.clone(),
+                cfg.nmea.serial.baud,
+                sent_template.resubscribe(),
+                stats,
+                stop_threads.clone(),
+            )
+            .map_err(|e| DaemonError::Start(format!("serial thread: {}", io_message(&e))))?;
+            threads.push(h);
+        }
+        if let Some((sock, target)) = udp {
+            let stats = SinkCounters::new("udp", &cfg.nmea.udp.target);
+            shared.add_sink(stats.clone());
+            tasks.spawn(nmea_out::udp_sender(
+                sock,
+                target,
+                sent_template.resubscribe(),
+                stats,
+                stop_rx.clone(),
+            ));
+        }
+        drop(sent_template);
+        tasks.spawn(nmea_out::run_encoder(
+            template_rx.resubscribe(),
+            settings_rx,
+            sensor_period_s,
+            sent_tx,
+            shared.add_publisher("nmea"),
+            stop_rx.clone(),
+        ));
+    }
+
+    // The recorder, on its own thread: file writes block.
+    if let Some((path, writer)) = record {
+        let rx = template_rx.resubscribe();
+        let counters = shared.add_publisher("recorder");
+        let stop = stop_threads.clone();
+        let h = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || record_loop(rx, writer, &path, &counters, &stop))
+            .map_err(|e| DaemonError::Start(format!("recorder thread: {}", io_message(&e))))?;
+        threads.push(h);
+    }
+
+    // The socket.
+    let ctx = Arc::new(socket::Context {
+        shared: shared.clone(),
+        reports: template_rx.resubscribe(),
+        counters: shared.add_publisher("socket"),
+        max_line_bytes: cfg.socket.max_line_bytes,
+        sensor_period_s,
+    });
+    drop(template_rx);
+    tasks.spawn(socket::serve(unix, ctx, cfg.socket.max_clients, stop_rx.clone()));
+
+    // Tell systemd (a no-op elsewhere).
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    tracing::info!(
+        config = %loaded.source.name,
+        socket = %cfg.socket.path.display(),
+        nmea_tcp = %cfg.nmea.tcp.listen,
+        backend = %cfg.sensors.backend,
+        "compassd running"
+    );
+
+    let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup()).ok();
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            Some(()) = async {
+                match hup.as_mut() {
+                    Some(h) => h.recv().await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                reload(&mut loaded, &acq.commands, &settings_tx, &shared);
+            }
+        }
+    }
+
+    // Stop: publishers first (they stop writing), then the sensor loop.
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    let _ = stop_tx.send(true);
+    stop_threads.store(true, Ordering::Relaxed);
+    let _ = acq.commands.send(CoreCommand::Stop);
+    let _ = tokio::time::timeout(Duration::from_secs(2), async {
+        while tasks.join_next().await.is_some() {}
+    })
+    .await;
+    tasks.abort_all();
+    drop(socket_file);
+    let acq_thread = acq.thread;
+    let _ = tokio::time::timeout(
+        Duration::from_secs(2),
+        tokio::task::spawn_blocking(move || acq_thread.join()),
+    )
+    .await;
+    // With the acquisition's sender and ours gone, the threads see the end.
+    drop(tx);
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for h in threads {
+        while !h.is_finished() && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        if h.is_finished() {
+            let _ = h.join();
+        }
+    }
+    tracing::info!("compassd stopped");
+    Ok(())
+}
+
+fn record_loop(
+    mut rx: broadcast::Receiver<Arc<Published>>,
+    mut writer: recording::Writer<BufWriter<std::fs::File>>,
+    path: &str,
+    counters: &PublisherCounters,
+    stop: &AtomicBool,
+) {
+    let mut last_flush = Instant::now();
+    loop {
+        match rx.blocking_recv() {
+            Ok(p) => {
+                counters.received.fetch_add(1, Ordering::Relaxed);
+                if let Err(e) = writer.write(&p.att) {
+                    tracing::error!(path, "recording stopped: {}", io_message(&e));
+                    return;
+                }
+                if last_flush.elapsed() > Duration::from_secs(1) {
+                    let _ = writer.flush();
+                    last_flush = Instant::now();
+                }
+            }
+            Err(broadcast::error::RecvError::Lagged(k)) => {
+                counters.dropped.fetch_add(k, Ordering::Relaxed);
+            }
+            Err(broadcast::error::RecvError::Closed) => break,
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    if let Err(e) = writer.flush() {
+        tracing::error!(path, "recording: {}", io_message(&e));
+    }
+}
+
+/// Keys SIGHUP applies without a restart.
+pub fn is_live_key(key: &str) -> bool {
+    key == "core.damping_s"
+        || key == "declination.fixed_deg"
+        || key == "nmea.talker"
+        || key == "nmea.hdg_mode"
+        || key == "nmea.xdr_names"
+        || key.starts_with("nmea.rate_hz")
+}
+
+/// SIGHUP: re-reads the configuration (with the same `--set` overrides),
+/// applies what can change live and logs what needs a restart. A
+/// configuration with problems is refused and the running one kept.
+fn reload(
+    loaded: &mut Loaded,
+    commands: &std::sync::mpsc::Sender<CoreCommand>,
+    nmea: &watch::Sender<NmeaSettings>,
+    shared: &Shared,
+) {
+    let new = loaded
+        .source
+        .reread()
+        .and_then(|s| config::load_validated(s, &loaded.overrides));
+    let new = match new {
+        Ok(n) => n,
+        Err(e) => {
+            for line in e.lines() {
+                tracing::error!("SIGHUP: configuration refused, keeping the running one: {line}");
+            }
+            return;
+        }
+    };
+    let changed = config::changed_keys(&loaded.config, &new.config);
+    if changed.is_empty() {
+        tracing::info!("SIGHUP: configuration unchanged");
+    }
+    let mut running = loaded.config.clone();
+    let n = &new.config;
+    let mut nmea_changed = false;
+    for key in &changed {
+        if !is_live_key(key) {
+            tracing::warn!("SIGHUP: {key} changed; it takes effect after a restart");
+            continue;
+        }
+        tracing::info!("SIGHUP: applying {key}");
+        if key == "core.damping_s" {
+            running.core.damping_s = n.core.damping_s;
+            let _ = commands.send(CoreCommand::SetDamping(n.core.damping_s));
+        } else if key == "declination.fixed_deg" {
+            running.declination = n.declination.clone();
+            let d = n.declination.fixed_deg.map(|d| (d, DeclinationSource::Fixed));
+            let _ = commands.send(CoreCommand::SetDeclination(d));
+            if let Ok(mut live) = shared.live.lock() {
+                live.declination = DeclinationStatus {
+                    deg: d.map(|x| x.0),
+                    source: d.map(|x| x.1).unwrap_or(DeclinationSource::None),
+                };
+            }
+        } else {
+            nmea_changed = true;
+        }
+    }
+    if nmea_changed {
+        running.nmea.talker = n.nmea.talker.clone();
+        running.nmea.hdg_mode = n.nmea.hdg_mode;
+        running.nmea.xdr_names = n.nmea.xdr_names.clone();
+        running.nmea.rate_hz = n.nmea.rate_hz;
+        nmea.send_replace(NmeaSettings::from_config(&running.nmea));
+    }
+    loaded.config = running;
+    loaded.source = new.source;
+}

@@ -1,0 +1,1144 @@
+//! The daemon's configuration: the TOML schema with its defaults, loading
+//! with `--set` overrides, and validation that reports every problem at
+//! once, each naming its key (and its line in the file when it has one).
+//!
+//! Owns the schema and its checks; opens no device and binds nothing
+//! (`--check`'s look at the system lives in [`check_system`]).
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::net::ToSocketAddrs;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::{Mounting, OffsetSchedule};
+
+/// The configuration, section by section. Unknown keys are errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub daemon: DaemonConfig,
+    pub socket: SocketConfig,
+    pub sensors: SensorsConfig,
+    pub core: CoreConfig,
+    pub declination: DeclinationConfig,
+    pub nmea: NmeaConfig,
+    /// The simulator's settings, read by the simulator backend.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim: Option<toml::Table>,
+}
+
+/// `[daemon]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonConfig {
+    /// Where calibrations and the last position are kept.
+    pub state_dir: PathBuf,
+    /// Log filter in `tracing` syntax (`info`, `compassd=debug`); the
+    /// `RUST_LOG` environment variable overrides it.
+    pub log: String,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        DaemonConfig {
+            state_dir: PathBuf::from("/var/lib/compassd"),
+            log: "info".into(),
+        }
+    }
+}
+
+/// `[socket]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SocketConfig {
+    pub path: PathBuf,
+    /// File mode of the socket, an octal string such as "0660".
+    pub mode: String,
+    /// Group that owns the socket (members may connect when the mode allows).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub group: Option<String>,
+    /// Group whose members may send commands that change state (root always may).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub admin_group: Option<String>,
+    pub max_clients: usize,
+    pub max_line_bytes: usize,
+}
+
+impl Default for SocketConfig {
+    fn default() -> Self {
+        SocketConfig {
+            path: PathBuf::from("/run/compassd/compassd.sock"),
+            mode: "0660".into(),
+            group: None,
+            admin_group: None,
+            max_clients: 64,
+            max_line_bytes: 4096,
+        }
+    }
+}
+
+impl SocketConfig {
+    /// The mode as bits; `None` when the string is not an octal mode.
+    pub fn mode_bits(&self) -> Option<u32> {
+        let digits = self.mode.trim().trim_start_matches("0o");
+        if digits.is_empty() || digits.len() > 4 {
+            return None;
+        }
+        u32::from_str_radix(digits, 8).ok().filter(|m| *m <= 0o777)
+    }
+}
+
+/// `[sensors]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorsConfig {
+    /// "sim", or a hardware backend name.
+    pub backend: String,
+    /// Sensor cycles (magnetometer samples, reports) per second.
+    pub rate_hz: f64,
+}
+
+impl Default for SensorsConfig {
+    fn default() -> Self {
+        SensorsConfig {
+            backend: "sim".into(),
+            rate_hz: 10.0,
+        }
+    }
+}
+
+/// When the set/reset offset is refreshed: `"every_sample"`,
+/// `{ every_n = 10 }` samples, or `{ every_s = 5.0 }` seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum OffsetRefresh {
+    #[default]
+    EverySample,
+    EveryN(u32),
+    EveryS(f64),
+}
+
+impl OffsetRefresh {
+    pub fn schedule(self) -> OffsetSchedule {
+        match self {
+            OffsetRefresh::EverySample => OffsetSchedule::EverySample,
+            OffsetRefresh::EveryN(n) => OffsetSchedule::EveryNSamples(n),
+            OffsetRefresh::EveryS(s) => OffsetSchedule::EverySeconds(s),
+        }
+    }
+}
+
+/// `[core]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CoreConfig {
+    /// Magnetometer mounting: where two sensor axes point, e.g. "x-forward,z-down".
+    pub mounting: String,
+    /// Residual misalignment of the sensor, degrees (yaw clockwise, pitch
+    /// nose up, roll starboard down).
+    pub trim_yaw_deg: f64,
+    pub trim_pitch_deg: f64,
+    pub trim_roll_deg: f64,
+    /// Heading damping time constant, seconds (0: none).
+    pub damping_s: f64,
+    /// Rate-of-turn smoothing time constant, seconds.
+    pub rot_tau_s: f64,
+    /// Tilt low-pass time constant, seconds (0: none).
+    pub tilt_tau_s: f64,
+    /// A tilt sample older than this is stale, seconds.
+    pub tilt_stale_s: f64,
+    /// Beyond this pitch or roll the heading is invalid, degrees.
+    pub max_tilt_deg: f64,
+    pub offset_refresh: OffsetRefresh,
+}
+
+impl Default for CoreConfig {
+    fn default() -> Self {
+        CoreConfig {
+            mounting: "x-forward,z-down".into(),
+            trim_yaw_deg: 0.0,
+            trim_pitch_deg: 0.0,
+            trim_roll_deg: 0.0,
+            damping_s: 0.0,
+            rot_tau_s: 1.0,
+            tilt_tau_s: 0.0,
+            tilt_stale_s: 1.0,
+            max_tilt_deg: 60.0,
+            offset_refresh: OffsetRefresh::EverySample,
+        }
+    }
+}
+
+impl CoreConfig {
+    /// The mounting with its trim.
+    pub fn mounting(&self) -> Result<Mounting, crate::core::MountingError> {
+        Mounting::from_name(&self.mounting)?.with_trim(
+            self.trim_yaw_deg,
+            self.trim_pitch_deg,
+            self.trim_roll_deg,
+        )
+    }
+}
+
+/// `[declination]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeclinationConfig {
+    /// A fixed declination, degrees east positive. Absent: unknown (no true heading).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fixed_deg: Option<f64>,
+}
+
+/// The HDG sentence's form (see docs/interop.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum HdgMode {
+    /// Deviation-corrected heading in field 1, deviation fields empty:
+    /// what OpenCPN, Signal K and gpsd read correctly.
+    #[default]
+    Interop,
+    /// Sensor heading in field 1 with the deviation in fields 2 and 3.
+    Strict,
+}
+
+/// `[nmea.rate_hz]`: sentences per second, 0 disables.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NmeaRates {
+    pub hdg: f64,
+    pub hdt: f64,
+    pub hdm: f64,
+    pub xdr: f64,
+    pub rot: f64,
+}
+
+impl Default for NmeaRates {
+    /// Fits a 4800-baud link: 10*27 + 19 + 42 + 21 = 352 of 480 B/s.
+    fn default() -> Self {
+        NmeaRates {
+            hdg: 10.0,
+            hdt: 1.0,
+            hdm: 0.0,
+            xdr: 1.0,
+            rot: 1.0,
+        }
+    }
+}
+
+impl NmeaRates {
+    pub fn pairs(&self) -> [(&'static str, f64); 5] {
+        [
+            ("hdg", self.hdg),
+            ("hdt", self.hdt),
+            ("hdm", self.hdm),
+            ("xdr", self.xdr),
+            ("rot", self.rot),
+        ]
+    }
+}
+
+/// `[nmea.tcp]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NmeaTcpConfig {
+    /// Listen address, e.g. "127.0.0.1:10110"; empty disables the server.
+    pub listen: String,
+    pub max_clients: usize,
+}
+
+impl Default for NmeaTcpConfig {
+    fn default() -> Self {
+        NmeaTcpConfig {
+            listen: String::new(),
+            max_clients: 16,
+        }
+    }
+}
+
+/// `[nmea.serial]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NmeaSerialConfig {
+    /// Serial device, e.g. "/dev/ttyUSB0"; empty disables it.
+    pub path: String,
+    pub baud: u32,
+}
+
+impl Default for NmeaSerialConfig {
+    fn default() -> Self {
+        NmeaSerialConfig {
+            path: String::new(),
+            baud: 4800,
+        }
+    }
+}
+
+/// `[nmea.udp]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct NmeaUdpConfig {
+    /// Destination "host:port"; empty disables it.
+    pub target: String,
+}
+
+/// `[nmea]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NmeaConfig {
+    /// Two-letter talker ID: HC magnetic compass.
+    pub talker: String,
+    pub hdg_mode: HdgMode,
+    /// Transducer names of pitch and roll in XDR.
+    pub xdr_names: Vec<String>,
+    pub rate_hz: NmeaRates,
+    pub tcp: NmeaTcpConfig,
+    pub serial: NmeaSerialConfig,
+    pub udp: NmeaUdpConfig,
+}
+
+impl Default for NmeaConfig {
+    fn default() -> Self {
+        NmeaConfig {
+            talker: "HC".into(),
+            hdg_mode: HdgMode::Interop,
+            xdr_names: vec!["PTCH".into(), "ROLL".into()],
+            rate_hz: NmeaRates::default(),
+            tcp: NmeaTcpConfig::default(),
+            serial: NmeaSerialConfig::default(),
+            udp: NmeaUdpConfig::default(),
+        }
+    }
+}
+
+impl NmeaConfig {
+    /// Names of pitch and roll in XDR (the defaults when the list is short).
+    pub fn xdr_pitch_roll(&self) -> (&str, &str) {
+        (
+            self.xdr_names.first().map(|s| s.as_str()).unwrap_or("PTCH"),
+            self.xdr_names.get(1).map(|s| s.as_str()).unwrap_or("ROLL"),
+        )
+    }
+}
+
+/// Backends `sensors.backend` may name.
+pub const BACKENDS: &[&str] = &["sim"];
+
+/// Serial rates a UART driver offers.
+pub const BAUD_RATES: &[u32] = &[1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200];
+
+/// The configuration text and where it came from.
+#[derive(Debug, Clone)]
+pub struct ConfigSource {
+    /// Shown in messages: the path, or a note that it is the built-in file.
+    pub name: String,
+    /// The file to re-read on SIGHUP; `None` for the built-in text.
+    pub path: Option<PathBuf>,
+    pub text: String,
+}
+
+impl ConfigSource {
+    /// The configuration compiled into the binary: `config/sim.toml`.
+    pub fn embedded() -> ConfigSource {
+        ConfigSource {
+            name: "config/sim.toml (built in)".into(),
+            path: None,
+            text: include_str!("../../config/sim.toml").to_string(),
+        }
+    }
+
+    pub fn read(path: &Path) -> Result<ConfigSource, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            message: io_message(&e),
+        })?;
+        Ok(ConfigSource {
+            name: path.display().to_string(),
+            path: Some(path.to_path_buf()),
+            text,
+        })
+    }
+
+    /// Re-reads the file (for SIGHUP); the built-in text stays as it is.
+    pub fn reread(&self) -> Result<ConfigSource, ConfigError> {
+        match &self.path {
+            Some(p) => ConfigSource::read(p),
+            None => Ok(self.clone()),
+        }
+    }
+}
+
+/// One problem with the configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    /// Dotted key, e.g. `socket.mode`.
+    pub key: String,
+    pub message: String,
+    /// `file:line` when the key is in the file, `--set` when it was overridden.
+    pub location: Option<String>,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.location {
+            Some(l) => write!(f, "{l}: {}: {}", self.key, self.message),
+            None => write!(f, "{}: {}", self.key, self.message),
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {message}")]
+    Read { path: String, message: String },
+    /// TOML syntax, an unknown key, or a value of the wrong type.
+    #[error("{file}:{line}: {}{message}", key.as_ref().map(|k| format!("{k}: ")).unwrap_or_default())]
+    Parse {
+        file: String,
+        line: usize,
+        key: Option<String>,
+        message: String,
+    },
+    #[error("--set {spec}: {message}")]
+    Override { spec: String, message: String },
+    /// Every problem found, one per line.
+    #[error("{}", .0.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n"))]
+    Invalid(Vec<Problem>),
+}
+
+impl ConfigError {
+    /// One line per problem, for the terminal and the journal.
+    pub fn lines(&self) -> Vec<String> {
+        self.to_string().lines().map(str::to_string).collect()
+    }
+}
+
+/// `io::Error` in words, without the "(os error N)" suffix.
+pub fn io_message(e: &std::io::Error) -> String {
+    let s = e.to_string();
+    match s.find(" (os error ") {
+        Some(i) => s[..i].to_string(),
+        None => s,
+    }
+}
+
+/// A loaded configuration with what is needed to locate its keys.
+#[derive(Debug, Clone)]
+pub struct Loaded {
+    pub config: Config,
+    pub source: ConfigSource,
+    pub overrides: Vec<String>,
+    /// Keys set by `--set`.
+    pub overridden: BTreeSet<String>,
+}
+
+impl Loaded {
+    /// Validates and returns the loaded configuration, or every problem.
+    pub fn validated(self) -> Result<Loaded, ConfigError> {
+        let problems = self.problems();
+        if problems.is_empty() {
+            Ok(self)
+        } else {
+            Err(ConfigError::Invalid(problems))
+        }
+    }
+
+    /// Every problem, located in the file where possible.
+    pub fn problems(&self) -> Vec<Problem> {
+        let mut v = validate(&self.config);
+        self.locate(&mut v);
+        v
+    }
+
+    /// Fills in `file:line` (or `--set`) for problems.
+    pub fn locate(&self, problems: &mut [Problem]) {
+        let doc = toml_edit::ImDocument::parse(self.source.text.as_str()).ok();
+        for p in problems.iter_mut() {
+            if p.location.is_some() {
+                continue;
+            }
+            if self
+                .overridden
+                .iter()
+                .any(|k| p.key == *k || p.key.starts_with(&format!("{k}.")))
+            {
+                p.location = Some("--set".into());
+            } else if let Some(line) = doc.as_ref().and_then(|d| key_line(d, &self.source.text, &p.key))
+            {
+                p.location = Some(format!("{}:{line}", self.source.name));
+            }
+        }
+    }
+}
+
+/// Loads a configuration: parses the text (errors give the line), applies
+/// `--set KEY=VALUE` overrides in order, and deserialises. Does not validate.
+pub fn load(source: ConfigSource, overrides: &[String]) -> Result<Loaded, ConfigError> {
+    let config: Config = toml::from_str(&source.text).map_err(|e| parse_error(&source, &e))?;
+    let mut overridden = BTreeSet::new();
+    if overrides.is_empty() {
+        return Ok(Loaded {
+            config,
+            source,
+            overrides: Vec::new(),
+            overridden,
+        });
+    }
+    // The text parsed as a Config, so it parses as a table.
+    let mut table: toml::Table =
+        toml::from_str(&source.text).map_err(|e| parse_error(&source, &e))?;
+    let mut config = config;
+    for spec in overrides {
+        let (key, value) = apply_override(&mut table, spec)?;
+        match toml::Value::Table(table.clone()).try_into::<Config>() {
+            Ok(c) => config = c,
+            Err(first) => {
+                // A value that parsed as TOML but does not fit may have been
+                // meant as a string ("--set nmea.talker=12").
+                let raw = spec.split_once('=').map(|(_, v)| v).unwrap_or("");
+                let retried = if !matches!(value, toml::Value::String(_)) {
+                    set_path(&mut table, &key, toml::Value::String(raw.to_string()))
+                        .ok()
+                        .and_then(|_| toml::Value::Table(table.clone()).try_into::<Config>().ok())
+                } else {
+                    None
+                };
+                match retried {
+                    Some(c) => config = c,
+                    None => {
+                        return Err(ConfigError::Override {
+                            spec: spec.clone(),
+                            message: first.message().trim().to_string(),
+                        })
+                    }
+                }
+            }
+        }
+        overridden.insert(key);
+    }
+    Ok(Loaded {
+        config,
+        source,
+        overrides: overrides.to_vec(),
+        overridden,
+    })
+}
+
+/// Loads and validates in one step.
+pub fn load_validated(source: ConfigSource, overrides: &[String]) -> Result<Loaded, ConfigError> {
+    load(source, overrides)?.validated()
+}
+
+fn parse_error(source: &ConfigSource, e: &toml::de::Error) -> ConfigError {
+    let span = e.span();
+    let line = span
+        .as_ref()
+        .map(|s| line_of(&source.text, s.start))
+        .unwrap_or(1);
+    let key = span.and_then(|s| {
+        let doc = toml_edit::ImDocument::parse(source.text.as_str()).ok()?;
+        key_at(doc.as_table(), s.start, "")
+    });
+    ConfigError::Parse {
+        file: source.name.clone(),
+        line,
+        key,
+        message: e.message().trim().replace('\n', " "),
+    }
+}
+
+/// 1-based line of a byte offset.
+pub fn line_of(text: &str, offset: usize) -> usize {
+    let end = offset.min(text.len());
+    text.as_bytes()[..end].iter().filter(|b| **b == b'\n').count() + 1
+}
+
+/// The dotted key whose key or value span holds `offset`, deepest first.
+fn key_at(table: &toml_edit::Table, offset: usize, prefix: &str) -> Option<String> {
+    for (k, item) in table.iter() {
+        let path = if prefix.is_empty() {
+            k.to_string()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        if let Some(t) = item.as_table() {
+            if let Some(found) = key_at(t, offset, &path) {
+                return Some(found);
+            }
+        }
+        let key_span = table.key(k).and_then(|key| key.span());
+        let in_key = key_span.is_some_and(|s| s.contains(&offset));
+        let in_value = item.as_value().and_then(|v| v.span()).is_some_and(|s| {
+            // Include the end so an error at the end of a value still names it.
+            s.start <= offset && offset <= s.end
+        });
+        if in_key || in_value {
+            return Some(path);
+        }
+    }
+    None
+}
+
+/// The line of a dotted key in the file, or of its table when the key
+/// itself is absent (a default that fails validation with its neighbours).
+fn key_line(doc: &toml_edit::ImDocument<&str>, text: &str, dotted: &str) -> Option<usize> {
+    let mut table = doc.as_table();
+    let parts: Vec<&str> = dotted.split('.').collect();
+    let mut last_span = None;
+    for (i, part) in parts.iter().enumerate() {
+        let key_span = table.key(part).and_then(|k| k.span());
+        let item = table.get(part)?;
+        if let Some(s) = key_span.or_else(|| item.as_table().and_then(|t| t.span())) {
+            last_span = Some(s);
+        }
+        if i + 1 < parts.len() {
+            table = item.as_table()?;
+        }
+    }
+    last_span.map(|s| line_of(text, s.start))
+}
+
+/// Parses `KEY=VALUE` and sets it in the table. The value is read as a TOML
+/// value (number, boolean, array, quoted string) and otherwise taken as a
+/// string. Returns the key and the value set.
+fn apply_override(
+    table: &mut toml::Table,
+    spec: &str,
+) -> Result<(String, toml::Value), ConfigError> {
+    let bad = |message: String| ConfigError::Override {
+        spec: spec.to_string(),
+        message,
+    };
+    let Some((key, raw)) = spec.split_once('=') else {
+        return Err(bad("expected KEY=VALUE, e.g. socket.path=/tmp/c.sock".into()));
+    };
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(|p| p.trim().is_empty()) {
+        return Err(bad(format!("{key:?} is not a dotted key like socket.path")));
+    }
+    let value = parse_value(raw);
+    set_path(table, key, value.clone()).map_err(bad)?;
+    Ok((key.to_string(), value))
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&doc) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').map(str::trim).collect();
+    let mut t = table;
+    for (i, part) in parts.iter().enumerate() {
+        let so_far = parts[..=i].join(".");
+        if i + 1 == parts.len() {
+            if let Some(toml::Value::Table(_)) = t.get(*part) {
+                if !matches!(value, toml::Value::Table(_)) {
+                    return Err(format!("{so_far} is a table; set one of its keys"));
+                }
+            }
+            t.insert(part.to_string(), value);
+            return Ok(());
+        }
+        let entry = t
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(inner) => t = inner,
+            other => {
+                return Err(format!(
+                    "{so_far} is a {}, not a table",
+                    other.type_str()
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
+fn problem(key: &str, message: impl Into<String>) -> Problem {
+    Problem {
+        key: key.to_string(),
+        message: message.into(),
+        location: None,
+    }
+}
+
+fn finite_in(
+    out: &mut Vec<Problem>,
+    key: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    lo_inclusive: bool,
+    unit: &str,
+) {
+    let ok = v.is_finite() && (if lo_inclusive { v >= lo } else { v > lo }) && v <= hi;
+    if !ok {
+        let open = if lo_inclusive { "[" } else { "(" };
+        out.push(problem(
+            key,
+            format!("{v} is outside {open}{lo}, {hi}]{unit}"),
+        ));
+    }
+}
+
+/// Every problem in a configuration, each naming its key. Does not look at
+/// the system (devices, groups): see [`check_system`].
+pub fn validate(c: &Config) -> Vec<Problem> {
+    let mut out = Vec::new();
+
+    if c.daemon.state_dir.as_os_str().is_empty() {
+        out.push(problem("daemon.state_dir", "must not be empty"));
+    }
+    if let Err(e) = tracing_subscriber::EnvFilter::try_new(&c.daemon.log) {
+        out.push(problem(
+            "daemon.log",
+            format!("{:?} is not a log filter: {e}", c.daemon.log),
+        ));
+    }
+
+    if c.socket.path.as_os_str().is_empty() {
+        out.push(problem("socket.path", "must not be empty"));
+    } else if c.socket.path.as_os_str().len() > 107 {
+        out.push(problem(
+            "socket.path",
+            format!(
+                "{} is {} bytes; a Unix socket path holds at most 107",
+                c.socket.path.display(),
+                c.socket.path.as_os_str().len()
+            ),
+        ));
+    }
+    if c.socket.mode_bits().is_none() {
+        out.push(problem(
+            "socket.mode",
+            format!("{:?} is not an octal file mode like \"0660\"", c.socket.mode),
+        ));
+    }
+    if c.socket.max_clients == 0 || c.socket.max_clients > 4096 {
+        out.push(problem(
+            "socket.max_clients",
+            format!("{} is outside [1, 4096]", c.socket.max_clients),
+        ));
+    }
+    if c.socket.max_line_bytes < 64 || c.socket.max_line_bytes > 1 << 20 {
+        out.push(problem(
+            "socket.max_line_bytes",
+            format!("{} is outside [64, 1048576]", c.socket.max_line_bytes),
+        ));
+    }
+
+    if !BACKENDS.contains(&c.sensors.backend.as_str()) {
+        out.push(problem(
+            "sensors.backend",
+            format!(
+                "unknown backend {:?}; known: {}",
+                c.sensors.backend,
+                BACKENDS.join(", ")
+            ),
+        ));
+    }
+    finite_in(&mut out, "sensors.rate_hz", c.sensors.rate_hz, 0.0, 1000.0, false, " Hz");
+
+    if let Err(e) = Mounting::from_name(&c.core.mounting) {
+        out.push(problem("core.mounting", e.to_string()));
+    }
+    for (key, v) in [
+        ("core.trim_yaw_deg", c.core.trim_yaw_deg),
+        ("core.trim_pitch_deg", c.core.trim_pitch_deg),
+        ("core.trim_roll_deg", c.core.trim_roll_deg),
+    ] {
+        let lim = crate::core::frame::MAX_TRIM_DEG;
+        finite_in(&mut out, key, v, -lim, lim, true, " deg");
+    }
+    finite_in(&mut out, "core.damping_s", c.core.damping_s, 0.0, 600.0, true, " s");
+    finite_in(&mut out, "core.rot_tau_s", c.core.rot_tau_s, 0.0, 600.0, true, " s");
+    finite_in(&mut out, "core.tilt_tau_s", c.core.tilt_tau_s, 0.0, 600.0, true, " s");
+    finite_in(&mut out, "core.tilt_stale_s", c.core.tilt_stale_s, 0.0, 3600.0, false, " s");
+    finite_in(&mut out, "core.max_tilt_deg", c.core.max_tilt_deg, 0.0, 90.0, false, " deg");
+    match c.core.offset_refresh {
+        OffsetRefresh::EverySample => {}
+        OffsetRefresh::EveryN(n) => {
+            if n == 0 {
+                out.push(problem("core.offset_refresh", "every_n must be at least 1"));
+            }
+        }
+        OffsetRefresh::EveryS(s) => {
+            if !(s.is_finite() && s > 0.0) {
+                out.push(problem(
+                    "core.offset_refresh",
+                    format!("every_s = {s} must be a positive number of seconds"),
+                ));
+            }
+        }
+    }
+
+    if let Some(d) = c.declination.fixed_deg {
+        finite_in(&mut out, "declination.fixed_deg", d, -180.0, 180.0, true, " deg");
+    }
+
+    let n = &c.nmea;
+    if n.talker.len() != 2 || !n.talker.bytes().all(|b| b.is_ascii_uppercase()) {
+        out.push(problem(
+            "nmea.talker",
+            format!("{:?} is not a two-letter talker ID like \"HC\"", n.talker),
+        ));
+    }
+    if n.xdr_names.len() != 2 {
+        out.push(problem(
+            "nmea.xdr_names",
+            format!(
+                "expected two names (pitch, roll), e.g. [\"PTCH\", \"ROLL\"]; got {}",
+                n.xdr_names.len()
+            ),
+        ));
+    }
+    for name in &n.xdr_names {
+        if name.is_empty() || name.len() > 10 || !name.bytes().all(|b| b.is_ascii_alphanumeric()) {
+            out.push(problem(
+                "nmea.xdr_names",
+                format!("{name:?} is not a transducer name (1-10 letters or digits)"),
+            ));
+        }
+    }
+    for (k, r) in n.rate_hz.pairs() {
+        finite_in(&mut out, &format!("nmea.rate_hz.{k}"), r, 0.0, 50.0, true, " Hz");
+    }
+    if !n.tcp.listen.is_empty() {
+        if let Err(e) = n.tcp.listen.to_socket_addrs() {
+            out.push(problem(
+                "nmea.tcp.listen",
+                format!(
+                    "{:?} is not an address like \"127.0.0.1:10110\": {}",
+                    n.tcp.listen,
+                    io_message(&e)
+                ),
+            ));
+        }
+    }
+    if n.tcp.max_clients == 0 || n.tcp.max_clients > 1024 {
+        out.push(problem(
+            "nmea.tcp.max_clients",
+            format!("{} is outside [1, 1024]", n.tcp.max_clients),
+        ));
+    }
+    if !BAUD_RATES.contains(&n.serial.baud) {
+        out.push(problem(
+            "nmea.serial.baud",
+            format!(
+                "{} is not one of {}",
+                n.serial.baud,
+                BAUD_RATES
+                    .iter()
+                    .map(|b| b.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    } else if !n.serial.path.is_empty() {
+        if let Err(msg) = super::nmea_out::serial_capacity_check(n) {
+            out.push(problem("nmea.rate_hz", msg));
+        }
+    }
+    if !n.udp.target.is_empty() {
+        if let Err(e) = n.udp.target.to_socket_addrs() {
+            out.push(problem(
+                "nmea.udp.target",
+                format!(
+                    "{:?} is not an address like \"192.168.1.255:10110\": {}",
+                    n.udp.target,
+                    io_message(&e)
+                ),
+            ));
+        }
+    }
+    out.extend(super::backend::check(c));
+    out
+}
+
+/// What `--check` adds to [`validate`]: the groups exist, the socket's
+/// directory exists, the devices named exist.
+pub fn check_system(c: &Config) -> Vec<Problem> {
+    let mut out = Vec::new();
+    for (key, g) in [
+        ("socket.group", &c.socket.group),
+        ("socket.admin_group", &c.socket.admin_group),
+    ] {
+        if let Some(name) = g {
+            match super::socket::group_gid(name) {
+                Ok(Some(_)) => {}
+                Ok(None) => out.push(problem(key, format!("no such group {name:?}"))),
+                Err(e) => out.push(problem(key, format!("cannot look up group {name:?}: {e}"))),
+            }
+        }
+    }
+    if let Some(dir) = c.socket.path.parent() {
+        if !dir.as_os_str().is_empty() && !dir.is_dir() {
+            out.push(problem(
+                "socket.path",
+                format!(
+                    "{}: directory {} does not exist",
+                    c.socket.path.display(),
+                    dir.display()
+                ),
+            ));
+        }
+    }
+    if !c.nmea.serial.path.is_empty() && !Path::new(&c.nmea.serial.path).exists() {
+        out.push(problem(
+            "nmea.serial.path",
+            format!("{}: no such device", c.nmea.serial.path),
+        ));
+    }
+    out
+}
+
+/// Keys whose values differ between two configurations (dotted, sorted).
+pub fn changed_keys(old: &Config, new: &Config) -> Vec<String> {
+    let a = toml::Value::try_from(old).unwrap_or(toml::Value::Table(Default::default()));
+    let b = toml::Value::try_from(new).unwrap_or(toml::Value::Table(Default::default()));
+    let mut out = Vec::new();
+    diff("", &a, &b, &mut out);
+    out.sort();
+    out
+}
+
+fn diff(prefix: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<String>) {
+    match (a, b) {
+        (toml::Value::Table(ta), toml::Value::Table(tb)) => {
+            let keys: BTreeSet<&String> = ta.keys().chain(tb.keys()).collect();
+            for k in keys {
+                let path = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                match (ta.get(k), tb.get(k)) {
+                    (Some(x), Some(y)) => diff(&path, x, y, out),
+                    _ => out.push(path),
+                }
+            }
+        }
+        _ => {
+            if a != b {
+                out.push(prefix.to_string());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn src(text: &str) -> ConfigSource {
+        ConfigSource {
+            name: "test.toml".into(),
+            path: None,
+            text: text.into(),
+        }
+    }
+
+    #[test]
+    fn embedded_config_is_valid_and_runs_as_a_user() {
+        let l = load_validated(ConfigSource::embedded(), &[]).unwrap();
+        assert_eq!(l.config.socket.path, PathBuf::from("/tmp/compassd.sock"));
+        assert_eq!(l.config.nmea.tcp.listen, "127.0.0.1:10110");
+        assert_eq!(l.config.sensors.backend, "sim");
+        assert_eq!(
+            l.config.sim.as_ref().and_then(|s| s.get("publish_truth")),
+            Some(&toml::Value::Boolean(true))
+        );
+    }
+
+    #[test]
+    fn defaults_apply_to_an_empty_file() {
+        let l = load_validated(src(""), &[]).unwrap();
+        let c = l.config;
+        assert_eq!(c.socket.max_clients, 64);
+        assert_eq!(c.socket.max_line_bytes, 4096);
+        assert_eq!(c.socket.mode_bits(), Some(0o660));
+        assert_eq!(c.nmea.talker, "HC");
+        assert_eq!(c.nmea.serial.baud, 4800);
+        assert_eq!(c.nmea.rate_hz.hdg, 10.0);
+        assert_eq!(c.nmea.tcp.listen, "");
+        assert_eq!(c.declination.fixed_deg, None);
+    }
+
+    #[test]
+    fn unknown_key_names_key_and_line() {
+        let text = "[socket]\npath = \"/tmp/x.sock\"\n\n[nmea]\ntalker = \"HC\"\nfoo = 1\n";
+        let e = load(src(text), &[]).unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.starts_with("test.toml:6: nmea.foo: unknown field `foo`, expected one of"),
+            "{s}"
+        );
+        assert_eq!(e.lines().len(), 1);
+    }
+
+    #[test]
+    fn wrong_type_and_syntax_give_the_line() {
+        let e = load(src("[sensors]\n\nrate_hz = \"fast\"\n"), &[]).unwrap_err();
+        let s = e.to_string();
+        assert!(s.starts_with("test.toml:3: sensors.rate_hz: invalid type"), "{s}");
+        let e = load(src("[core]\ndamping_s = 1\n[core\n"), &[]).unwrap_err();
+        assert!(e.to_string().starts_with("test.toml:3: "), "{e}");
+        let e = load(src("[bogus]\nx = 1\n"), &[]).unwrap_err();
+        assert!(e.to_string().starts_with("test.toml:1: bogus: unknown field `bogus`"), "{e}");
+    }
+
+    #[test]
+    fn overrides_set_values_with_types() {
+        let sets = [
+            "socket.path=/tmp/c.sock".to_string(),
+            "declination.fixed_deg=-12.5".to_string(),
+            "nmea.tcp.listen=127.0.0.1:0".to_string(),
+            "nmea.rate_hz.xdr=2".to_string(),
+            "sim.publish_truth=true".to_string(),
+            "nmea.talker=\"HE\"".to_string(),
+        ];
+        let l = load_validated(src(""), &sets).unwrap();
+        assert_eq!(l.config.socket.path, PathBuf::from("/tmp/c.sock"));
+        assert_eq!(l.config.declination.fixed_deg, Some(-12.5));
+        assert_eq!(l.config.nmea.tcp.listen, "127.0.0.1:0");
+        assert_eq!(l.config.nmea.rate_hz.xdr, 2.0);
+        assert_eq!(l.config.nmea.talker, "HE");
+        assert!(l.overridden.contains("socket.path"));
+    }
+
+    #[test]
+    fn override_that_parses_as_a_number_falls_back_to_a_string() {
+        let l = load(src(""), &["daemon.log=1".to_string()]).unwrap();
+        assert_eq!(l.config.daemon.log, "1");
+    }
+
+    #[test]
+    fn bad_overrides_name_the_key() {
+        let e = load(src(""), &["socket.pth=/x".to_string()]).unwrap_err();
+        assert!(
+            e.to_string().starts_with("--set socket.pth=/x: unknown field `pth`"),
+            "{e}"
+        );
+        let e = load(src("[socket]\nmode = \"0600\"\n"), &["socket=3".to_string()]).unwrap_err();
+        assert_eq!(e.to_string(), "--set socket=3: socket is a table; set one of its keys");
+        let e = load(src(""), &["socket=3".to_string()]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--set socket=3: invalid type: integer `3`, expected struct SocketConfig"
+        );
+        let e = load(src(""), &["socket.path.x=3".to_string()]).unwrap_err();
+        assert!(e.to_string().starts_with("--set socket.path.x=3: "), "{e}");
+        let e = load(src(""), &["sensors.rate_hz=fast".to_string()]).unwrap_err();
+        assert!(
+            e.to_string().starts_with("--set sensors.rate_hz=fast: invalid type: string"),
+            "{e}"
+        );
+        let e = load(src(""), &["novalue".to_string()]).unwrap_err();
+        assert!(e.to_string().contains("expected KEY=VALUE"), "{e}");
+    }
+
+    #[test]
+    fn validation_reports_every_problem_with_its_line() {
+        let text = "\
+[socket]
+mode = \"0999\"
+max_clients = 0
+
+[core]
+mounting = \"x-forward,x-down\"
+damping_s = -1
+
+[nmea]
+talker = \"hc\"
+";
+        let l = load(src(text), &["sensors.backend=ouija".to_string()]).unwrap();
+        let lines: Vec<String> = l.problems().iter().map(|p| p.to_string()).collect();
+        assert_eq!(lines.len(), 6, "{lines:#?}");
+        assert_eq!(
+            lines[0],
+            "test.toml:2: socket.mode: \"0999\" is not an octal file mode like \"0660\""
+        );
+        assert_eq!(lines[1], "test.toml:3: socket.max_clients: 0 is outside [1, 4096]");
+        assert_eq!(lines[2], "--set: sensors.backend: unknown backend \"ouija\"; known: sim");
+        assert!(lines[3].starts_with("test.toml:6: core.mounting: "), "{}", lines[3]);
+        assert_eq!(lines[4], "test.toml:7: core.damping_s: -1 is outside [0, 600] s");
+        assert_eq!(
+            lines[5],
+            "test.toml:10: nmea.talker: \"hc\" is not a two-letter talker ID like \"HC\""
+        );
+    }
+
+    #[test]
+    fn serial_rates_beyond_the_link_are_refused_with_the_arithmetic() {
+        let sets = [
+            "nmea.serial.path=/dev/ttyS0".to_string(),
+            "nmea.rate_hz.hdg=10".to_string(),
+            "nmea.rate_hz.xdr=10".to_string(),
+        ];
+        let l = load(src(""), &sets).unwrap();
+        let p = l.problems();
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].key, "nmea.rate_hz");
+        assert_eq!(
+            p[0].message,
+            "sentences need 10 x 27 (hdg) + 1 x 19 (hdt) + 10 x 42 (xdr) + 1 x 21 (rot) = 730 B/s, \
+             more than 4800 baud carries (480 B/s); lower nmea.rate_hz or raise nmea.serial.baud"
+        );
+        let mut sets = sets.to_vec();
+        sets.push("nmea.serial.baud=38400".into());
+        assert!(load_validated(src(""), &sets).is_ok());
+    }
+
+    #[test]
+    fn offset_refresh_forms() {
+        let l = load(src("[core]\noffset_refresh = { every_n = 10 }\n"), &[]).unwrap();
+        assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EveryN(10));
+        let l = load(src("[core]\noffset_refresh = { every_s = 2.5 }\n"), &[]).unwrap();
+        assert_eq!(l.config.core.offset_refresh.schedule(), OffsetSchedule::EverySeconds(2.5));
+        let l = load(src("[core]\noffset_refresh = \"every_sample\"\n"), &[]).unwrap();
+        assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EverySample);
+        let e = load(src("[core]\noffset_refresh = \"weekly\"\n"), &[]).unwrap_err();
+        assert!(e.to_string().starts_with("test.toml:2: core.offset_refresh: "), "{e}");
+    }
+
+    #[test]
+    fn changed_keys_lists_leaves() {
+        let a = Config::default();
+        let mut b = a.clone();
+        b.core.damping_s = 2.0;
+        b.declination.fixed_deg = Some(3.0);
+        b.nmea.tcp.listen = "127.0.0.1:1".into();
+        assert_eq!(
+            changed_keys(&a, &b),
+            vec!["core.damping_s", "declination.fixed_deg", "nmea.tcp.listen"]
+        );
+        assert!(changed_keys(&a, &a).is_empty());
+    }
+
+    #[test]
+    fn check_system_names_missing_devices_and_groups() {
+        let mut c = Config::default();
+        c.socket.path = "/nonexistent-dir/c.sock".into();
+        c.socket.group = Some("no-such-group-xyz".into());
+        c.nmea.serial.path = "/dev/ttyNOPE9".into();
+        let p: Vec<String> = check_system(&c).iter().map(|p| p.to_string()).collect();
+        assert_eq!(
+            p,
+            vec![
+                "socket.group: no such group \"no-such-group-xyz\"".to_string(),
+                "socket.path: /nonexistent-dir/c.sock: directory /nonexistent-dir does not exist"
+                    .to_string(),
+                "nmea.serial.path: /dev/ttyNOPE9: no such device".to_string(),
+            ]
+        );
+    }
+}

@@ -1,0 +1,641 @@
+//! NMEA 0183 output: picks which sentences each report yields (per-sentence
+//! rates; no heading sentences while the heading is invalid; HDT only with a
+//! known declination), and the sinks that carry them: a TCP server, a
+//! serial port and a UDP sender.
+//!
+//! Every sink reads its own subscription of a broadcast of sentences, so a
+//! slow client or a stalled serial line loses sentences (counted) and never
+//! delays the encoder, the other sinks or the sensor loop. Sentence text is
+//! made in one place, [`sentences`].
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::sync::{broadcast, watch, Semaphore};
+
+use crate::acquisition::Published;
+use crate::core::Attitude;
+
+use super::config::{io_message, HdgMode, NmeaConfig, NmeaRates};
+use super::rate::Decimator;
+use super::status::{PublisherCounters, SinkCounters};
+use super::stopped;
+
+/// The sentence types compassd sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SentenceKind {
+    Hdg,
+    Hdt,
+    Hdm,
+    Xdr,
+    Rot,
+}
+
+impl SentenceKind {
+    pub const ALL: [SentenceKind; 5] = [
+        SentenceKind::Hdg,
+        SentenceKind::Hdt,
+        SentenceKind::Hdm,
+        SentenceKind::Xdr,
+        SentenceKind::Rot,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            SentenceKind::Hdg => "hdg",
+            SentenceKind::Hdt => "hdt",
+            SentenceKind::Hdm => "hdm",
+            SentenceKind::Xdr => "xdr",
+            SentenceKind::Rot => "rot",
+        }
+    }
+    fn rate(self, r: &NmeaRates) -> f64 {
+        match self {
+            SentenceKind::Hdg => r.hdg,
+            SentenceKind::Hdt => r.hdt,
+            SentenceKind::Hdm => r.hdm,
+            SentenceKind::Xdr => r.xdr,
+            SentenceKind::Rot => r.rot,
+        }
+    }
+}
+
+/// How sentences are written (live-changeable by SIGHUP).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NmeaSettings {
+    pub talker: String,
+    pub hdg_mode: HdgMode,
+    pub xdr_pitch: String,
+    pub xdr_roll: String,
+    pub rates: NmeaRates,
+}
+
+impl NmeaSettings {
+    pub fn from_config(n: &NmeaConfig) -> NmeaSettings {
+        let (p, r) = n.xdr_pitch_roll();
+        NmeaSettings {
+            talker: n.talker.clone(),
+            hdg_mode: n.hdg_mode,
+            xdr_pitch: p.to_string(),
+            xdr_roll: r.to_string(),
+            rates: n.rate_hz,
+        }
+    }
+}
+
+/// Whether a report may carry a sentence of this kind: heading sentences
+/// (HDG, HDT, HDM, ROT) only while the heading is valid, HDT only with a
+/// true heading, XDR only with a fresh tilt, ROT once it is known.
+pub fn allowed(kind: SentenceKind, att: &Attitude) -> bool {
+    match kind {
+        SentenceKind::Hdg | SentenceKind::Hdm => att.heading_valid(),
+        SentenceKind::Hdt => att.heading_valid() && att.heading_deg.is_some(),
+        SentenceKind::Rot => att.heading_valid() && att.rot_dpm.is_some(),
+        SentenceKind::Xdr => !att.flags.tilt_stale,
+    }
+}
+
+/// Per-sentence rate limiting by report time.
+#[derive(Debug, Clone)]
+pub struct SentencePicker {
+    decimators: Vec<(SentenceKind, Decimator)>,
+}
+
+impl SentencePicker {
+    pub fn new(rates: &NmeaRates, sensor_period_s: f64) -> SentencePicker {
+        SentencePicker {
+            decimators: SentenceKind::ALL
+                .iter()
+                .map(|k| (*k, Decimator::new(Some(k.rate(rates)), sensor_period_s)))
+                .collect(),
+        }
+    }
+
+    /// The kinds this report carries.
+    pub fn pick(&mut self, att: &Attitude) -> Vec<SentenceKind> {
+        let mut out = Vec::new();
+        for (kind, d) in self.decimators.iter_mut() {
+            if !d.disabled() && allowed(*kind, att) && d.pass(att.t_s) {
+                out.push(*kind);
+            }
+        }
+        out
+    }
+}
+
+/// The sentences (each with checksum and CRLF) for one report and the kinds
+/// picked for it. The one place sentence text is made.
+pub fn sentences(att: &Attitude, cfg: &NmeaSettings, kinds: &[SentenceKind]) -> Vec<String> {
+    encoder::sentences(att, cfg, kinds)
+}
+
+/// Refuses sentence rates that a serial link at `nmea.serial.baud` cannot
+/// carry (10 bits per byte on the wire), with the arithmetic.
+pub fn serial_capacity_check(n: &NmeaConfig) -> Result<(), String> {
+    let s = NmeaSettings::from_config(n);
+    let capacity = f64::from(n.serial.baud) / 10.0;
+    let mut terms = Vec::new();
+    let mut total = 0.0;
+    for kind in SentenceKind::ALL {
+        let r = kind.rate(&s.rates);
+        if r > 0.0 {
+            let len = encoder::worst_case_bytes(kind, &s);
+            total += r * len as f64;
+            terms.push(format!("{r} x {len} ({})", kind.name()));
+        }
+    }
+    if total <= capacity {
+        return Ok(());
+    }
+    Err(format!(
+        "sentences need {} = {total:.0} B/s, more than {} baud carries ({capacity:.0} B/s); \
+         lower nmea.rate_hz or raise nmea.serial.baud",
+        terms.join(" + "),
+        n.serial.baud
+    ))
+}
+
+/// A minimal NMEA 0183 encoder for compassd's five sentences.
+mod encoder {
+    use super::{NmeaSettings, SentenceKind};
+    use crate::daemon::config::HdgMode;
+    use crate::core::Attitude;
+
+    /// XOR of the bytes between `$` and `*`.
+    pub fn checksum(body: &str) -> u8 {
+        body.bytes().fold(0, |a, b| a ^ b)
+    }
+
+    fn frame(body: &str) -> String {
+        format!("${body}*{:02X}\r\n", checksum(body))
+    }
+
+    /// One decimal, no "-0.0".
+    fn one_decimal(v: f64) -> String {
+        let r = (v * 10.0).round() / 10.0;
+        let r = if r == 0.0 { 0.0 } else { r };
+        format!("{r:.1}")
+    }
+
+    /// A heading to one decimal in [0, 360): 359.96 is "0.0".
+    fn heading(v: f64) -> String {
+        let r = (v * 10.0).round() / 10.0;
+        let r = if r >= 360.0 { r - 360.0 } else { r };
+        one_decimal(r.max(0.0))
+    }
+
+    fn magnitude_ew(v: f64) -> (String, char) {
+        (one_decimal(v.abs()), if v < 0.0 { 'W' } else { 'E' })
+    }
+
+    pub fn sentences(att: &Attitude, cfg: &NmeaSettings, kinds: &[SentenceKind]) -> Vec<String> {
+        let t = &cfg.talker;
+        let mut out = Vec::with_capacity(kinds.len());
+        for kind in kinds {
+            let body = match kind {
+                SentenceKind::Hdg => {
+                    let var = match att.declination_deg {
+                        Some(d) => {
+                            let (m, ew) = magnitude_ew(d);
+                            format!("{m},{ew}")
+                        }
+                        None => ",".to_string(),
+                    };
+                    if cfg.hdg_mode == HdgMode::Strict {
+                        let (dev, ew) = magnitude_ew(att.deviation_deg);
+                        format!(
+                            "{t}HDG,{},{dev},{ew},{var}",
+                            heading(att.compass_heading_deg)
+                        )
+                    } else {
+                        format!("{t}HDG,{},,,{var}", heading(att.mheading_deg))
+                    }
+                }
+                SentenceKind::Hdt => match att.heading_deg {
+                    Some(h) => format!("{t}HDT,{},T", heading(h)),
+                    None => continue,
+                },
+                SentenceKind::Hdm => format!("{t}HDM,{},M", heading(att.mheading_deg)),
+                SentenceKind::Xdr => format!(
+                    "{t}XDR,A,{},D,{},A,{},D,{}",
+                    one_decimal(att.pitch_deg.clamp(-90.0, 90.0)),
+                    cfg.xdr_pitch,
+                    one_decimal(att.roll_deg.clamp(-180.0, 180.0)),
+                    cfg.xdr_roll
+                ),
+                SentenceKind::Rot => match att.rot_dpm {
+                    Some(r) => format!("{t}ROT,{},A", one_decimal(r.clamp(-9999.9, 9999.9))),
+                    None => continue,
+                },
+            };
+            out.push(frame(&body));
+        }
+        out
+    }
+
+    /// The longest sentence of a kind, CRLF included.
+    pub fn worst_case_bytes(kind: SentenceKind, cfg: &NmeaSettings) -> usize {
+        // "$" + talker + type, then the widest fields, then "*hh\r\n".
+        let head = 1 + cfg.talker.len() + 3;
+        let tail = 5;
+        let fields = match kind {
+            SentenceKind::Hdg if cfg.hdg_mode == HdgMode::Strict => ",359.9,180.0,E,180.0,W".len(),
+            SentenceKind::Hdg => ",359.9,,,180.0,W".len(),
+            SentenceKind::Hdt => ",359.9,T".len(),
+            SentenceKind::Hdm => ",359.9,M".len(),
+            SentenceKind::Xdr => {
+                ",A,-90.0,D,".len() + cfg.xdr_pitch.len() + ",A,-180.0,D,".len() + cfg.xdr_roll.len()
+            }
+            SentenceKind::Rot => ",-9999.9,A".len(),
+        };
+        head + fields + tail
+    }
+}
+
+/// The encoder task: turns reports into sentences for the sinks.
+pub async fn run_encoder(
+    mut reports: broadcast::Receiver<Arc<Published>>,
+    mut settings: watch::Receiver<NmeaSettings>,
+    sensor_period_s: f64,
+    out: broadcast::Sender<Arc<str>>,
+    counters: Arc<PublisherCounters>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let mut current = settings.borrow_and_update().clone();
+    let mut picker = SentencePicker::new(&current.rates, sensor_period_s);
+    loop {
+        tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            changed = settings.changed() => {
+                if changed.is_err() {
+                    continue;
+                }
+                current = settings.borrow_and_update().clone();
+                picker = SentencePicker::new(&current.rates, sensor_period_s);
+            }
+            r = reports.recv() => match r {
+                Ok(p) => {
+                    counters.received.fetch_add(1, Ordering::Relaxed);
+                    let kinds = picker.pick(&p.att);
+                    for s in sentences(&p.att, &current, &kinds) {
+                        // No sink subscribed is fine.
+                        let _ = out.send(Arc::from(s));
+                    }
+                }
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    counters.dropped.fetch_add(n, Ordering::Relaxed);
+                }
+                Err(broadcast::error::RecvError::Closed) => return,
+            },
+        }
+    }
+}
+
+/// The NMEA TCP server: every client gets every sentence; a client that
+/// does not keep up loses sentences; over `max_clients` a client is closed
+/// at once.
+pub async fn tcp_server(
+    listener: TcpListener,
+    max_clients: usize,
+    sentences: broadcast::Sender<Arc<str>>,
+    stats: Arc<SinkCounters>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let limit = Arc::new(Semaphore::new(max_clients));
+    let mut backoff = Duration::from_millis(10);
+    loop {
+        let accepted = tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            a = listener.accept() => a,
+        };
+        let (stream, peer) = match accepted {
+            Ok(a) => {
+                backoff = Duration::from_millis(10);
+                a
+            }
+            Err(e) => {
+                // Out of file descriptors and the like: wait, then retry.
+                stats.set_error(format!("accept: {}", io_message(&e)));
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(1));
+                continue;
+            }
+        };
+        let Ok(permit) = limit.clone().try_acquire_owned() else {
+            stats.refused.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(%peer, "NMEA TCP client refused: {max_clients} clients already");
+            drop(stream);
+            continue;
+        };
+        let rx = sentences.subscribe();
+        let stats = stats.clone();
+        let shutdown = shutdown.clone();
+        tokio::spawn(async move {
+            stats.clients.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(%peer, "NMEA TCP client connected");
+            tcp_client(stream, rx, &stats, shutdown).await;
+            stats.clients.fetch_sub(1, Ordering::Relaxed);
+            tracing::debug!(%peer, "NMEA TCP client gone");
+            drop(permit);
+        });
+    }
+}
+
+async fn tcp_client(
+    stream: TcpStream,
+    mut rx: broadcast::Receiver<Arc<str>>,
+    stats: &SinkCounters,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let _ = stream.set_nodelay(true);
+    let (mut rd, mut wr) = stream.into_split();
+    let mut discard = [0u8; 256];
+    let mut batch = String::new();
+    loop {
+        tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            r = rd.read(&mut discard) => match r {
+                // Input from NMEA clients is ignored; end of input is a hang-up.
+                Ok(0) | Err(_) => return,
+                Ok(_) => continue,
+            },
+            m = rx.recv() => {
+                let mut n = 0u64;
+                match m {
+                    Ok(s) => {
+                        batch.clear();
+                        batch.push_str(&s);
+                        n = 1;
+                        // Whatever else is queued goes in the same write.
+                        while let Ok(s) = rx.try_recv() {
+                            batch.push_str(&s);
+                            n += 1;
+                        }
+                    }
+                    Err(broadcast::error::RecvError::Lagged(k)) => {
+                        stats.dropped.fetch_add(k, Ordering::Relaxed);
+                    }
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+                if n > 0 {
+                    tokio::select! {
+                        _ = stopped(&mut shutdown) => return,
+                        w = wr.write_all(batch.as_bytes()) => {
+                            if w.is_err() {
+                                return;
+                            }
+                            stats.sent.fetch_add(n, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Sends sentences as UDP datagrams, one per sentence.
+pub async fn udp_sender(
+    socket: UdpSocket,
+    target: SocketAddr,
+    mut rx: broadcast::Receiver<Arc<str>>,
+    stats: Arc<SinkCounters>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        let m = tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            m = rx.recv() => m,
+        };
+        match m {
+            Ok(s) => match socket.send_to(s.as_bytes(), target).await {
+                Ok(_) => {
+                    stats.sent.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => stats.set_error(format!("send to {target}: {}", io_message(&e))),
+            },
+            Err(broadcast::error::RecvError::Lagged(k)) => {
+                stats.dropped.fetch_add(k, Ordering::Relaxed);
+            }
+            Err(broadcast::error::RecvError::Closed) => return,
+        }
+    }
+}
+
+/// Opens the serial output port.
+pub fn open_serial(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>, String> {
+    serialport::new(path, baud)
+        .timeout(Duration::from_millis(500))
+        .open()
+        .map_err(|e| e.to_string())
+}
+
+/// The serial sink: blocking writes on its own thread. A port that fails is
+/// closed and reopened with backoff (1 s doubling to 30 s); sentences that
+/// arrive meanwhile are dropped and counted. Ends when the sentence
+/// broadcast closes or `stop` is set.
+pub fn spawn_serial(
+    port: Box<dyn serialport::SerialPort>,
+    path: String,
+    baud: u32,
+    rx: broadcast::Receiver<Arc<str>>,
+    stats: Arc<SinkCounters>,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("nmea-serial".into())
+        .spawn(move || serial_loop(Some(port), &path, baud, rx, &stats, &stop))
+}
+
+fn serial_loop(
+    mut port: Option<Box<dyn serialport::SerialPort>>,
+    path: &str,
+    baud: u32,
+    mut rx: broadcast::Receiver<Arc<str>>,
+    stats: &SinkCounters,
+    stop: &AtomicBool,
+) {
+    let mut backoff = Duration::from_secs(1);
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let mut p = match port.take() {
+            Some(p) => p,
+            None => match open_serial(path, baud) {
+                Ok(p) => {
+                    tracing::info!(path, "NMEA serial port reopened");
+                    stats.set_state("ok");
+                    backoff = Duration::from_secs(1);
+                    p
+                }
+                Err(e) => {
+                    stats.reopen_attempts.fetch_add(1, Ordering::Relaxed);
+                    stats.set_error(format!("open {path}: {e}"));
+                    // Sleep in small steps so that a stop is noticed, and
+                    // count what arrives meanwhile as dropped.
+                    let mut waited = Duration::ZERO;
+                    while waited < backoff && !stop.load(Ordering::Relaxed) {
+                        std::thread::sleep(Duration::from_millis(50));
+                        waited += Duration::from_millis(50);
+                        loop {
+                            match rx.try_recv() {
+                                Ok(_) => {
+                                    stats.dropped.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(broadcast::error::TryRecvError::Lagged(k)) => {
+                                    stats.dropped.fetch_add(k, Ordering::Relaxed);
+                                }
+                                Err(broadcast::error::TryRecvError::Empty) => break,
+                                Err(broadcast::error::TryRecvError::Closed) => return,
+                            }
+                        }
+                    }
+                    backoff = (backoff * 2).min(Duration::from_secs(30));
+                    continue;
+                }
+            },
+        };
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            match rx.blocking_recv() {
+                Ok(s) => match p.write_all(s.as_bytes()) {
+                    Ok(()) => {
+                        stats.sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
+                        // The line is not draining (flow control): lose it.
+                        stats.dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => {
+                        tracing::warn!(path, "NMEA serial port failed: {}; reopening", io_message(&e));
+                        stats.set_state("reopening");
+                        stats.set_error(format!("write {path}: {}", io_message(&e)));
+                        break;
+                    }
+                },
+                Err(broadcast::error::RecvError::Lagged(k)) => {
+                    stats.dropped.fetch_add(k, Ordering::Relaxed);
+                }
+                Err(broadcast::error::RecvError::Closed) => return,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::{DeclinationSource, Flags, StatusLetter};
+
+    fn att() -> Attitude {
+        Attitude {
+            seq: 1,
+            t_s: 0.0,
+            heading_deg: Some(87.94),
+            mheading_deg: 100.54,
+            compass_heading_deg: 98.5,
+            pitch_deg: 1.53,
+            roll_deg: -2.04,
+            declination_deg: Some(-12.6),
+            declination_source: DeclinationSource::Fixed,
+            deviation_deg: 2.04,
+            rot_dpm: Some(-12.04),
+            heading_sigma_deg: 0.4,
+            field_ut: 48.7,
+            dip_deg: 66.1,
+            field_body_ut: [0.0; 3],
+            raw_body_ut: [0.0; 3],
+            mag_st: StatusLetter::N,
+            pitch_st: StatusLetter::N,
+            roll_st: StatusLetter::N,
+            flags: Flags::default(),
+        }
+    }
+
+    fn settings() -> NmeaSettings {
+        NmeaSettings::from_config(&NmeaConfig::default())
+    }
+
+    #[test]
+    fn sentences_have_the_contract_form() {
+        let s = sentences(&att(), &settings(), &SentenceKind::ALL);
+        assert_eq!(
+            s,
+            vec![
+                "$HCHDG,100.5,,,12.6,W*0A\r\n",
+                "$HCHDT,87.9,T*1F\r\n",
+                "$HCHDM,100.5,M*2D\r\n",
+                "$HCXDR,A,1.5,D,PTCH,A,-2.0,D,ROLL*7C\r\n",
+                "$HCROT,-12.0,A*33\r\n",
+            ]
+        );
+        let mut strict = settings();
+        strict.hdg_mode = HdgMode::Strict;
+        strict.talker = "HE".into();
+        let s = sentences(&att(), &strict, &[SentenceKind::Hdg]);
+        assert_eq!(s, vec!["$HEHDG,98.5,2.0,E,12.6,W*55\r\n"]);
+    }
+
+    #[test]
+    fn checksums_match_real_devices() {
+        // docs/interop.md: an HMR3000 and a B&G line.
+        assert_eq!(encoder::checksum("HCHDG,271.1,10.7,E,12.2,W"), 0x52);
+        assert_eq!(encoder::checksum("SDHDG,229.8,,,1.3,E"), 0x36);
+    }
+
+    #[test]
+    fn unknown_fields_are_empty_and_headings_wrap() {
+        let mut a = att();
+        a.declination_deg = None;
+        a.heading_deg = None;
+        a.mheading_deg = 359.96;
+        let s = sentences(&a, &settings(), &[SentenceKind::Hdg, SentenceKind::Hdt, SentenceKind::Hdm]);
+        assert_eq!(s.len(), 2);
+        assert!(s[0].starts_with("$HCHDG,0.0,,,,*"), "{}", s[0]);
+        assert!(s[1].starts_with("$HCHDM,0.0,M*"), "{}", s[1]);
+    }
+
+    #[test]
+    fn no_heading_sentences_while_invalid() {
+        let mut a = att();
+        a.flags.heading_invalid = true;
+        let mut p = SentencePicker::new(&NmeaRates { hdm: 1.0, ..NmeaRates::default() }, 0.1);
+        assert_eq!(p.pick(&a), vec![SentenceKind::Xdr]);
+        a.flags.heading_invalid = false;
+        a.flags.tilt_stale = true;
+        a.heading_deg = None;
+        a.t_s = 5.0;
+        assert_eq!(
+            p.pick(&a),
+            vec![SentenceKind::Hdg, SentenceKind::Hdm, SentenceKind::Rot]
+        );
+    }
+
+    #[test]
+    fn worst_case_lengths_are_real_lengths() {
+        let s = settings();
+        let mut a = att();
+        a.mheading_deg = 359.9;
+        a.compass_heading_deg = 359.9;
+        a.heading_deg = Some(359.9);
+        a.declination_deg = Some(-180.0);
+        a.deviation_deg = -180.0;
+        a.pitch_deg = -90.0;
+        a.roll_deg = -180.0;
+        a.rot_dpm = Some(-1e6);
+        for mode in [HdgMode::Interop, HdgMode::Strict] {
+            let cfg = NmeaSettings { hdg_mode: mode, ..s.clone() };
+            for kind in SentenceKind::ALL {
+                let text = &sentences(&a, &cfg, &[kind])[0];
+                assert_eq!(text.len(), encoder::worst_case_bytes(kind, &cfg), "{text}");
+                assert!(text.len() <= 82);
+            }
+        }
+    }
+}

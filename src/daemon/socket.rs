@@ -1,0 +1,529 @@
+//! The Unix socket server: JSON lines per `docs/interfaces.md`. Owns the
+//! socket file (created with the configured mode and group, removed on
+//! stop), the client cap, the request line cap, and each client's
+//! subscription to the report broadcast.
+//!
+//! A client can only hurt itself: a watcher that never reads falls behind
+//! on its own subscription (its lost reports are counted), an over-long
+//! line closes only its own connection, and nothing here waits on the
+//! sensor loop.
+
+use std::ffi::CString;
+use std::io;
+use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::unix::OwnedWriteHalf;
+use tokio::net::{UnixListener, UnixStream};
+use tokio::sync::{broadcast, watch, Semaphore};
+
+use crate::acquisition::Published;
+use crate::protocol::{Att, Reply, Request, Sim, Version};
+
+use super::config::{io_message, SocketConfig};
+use super::rate::Decimator;
+use super::status::{PublisherCounters, Shared};
+use super::{stopped, DaemonError};
+
+/// Credentials of the process at the other end of a connection (SO_PEERCRED).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PeerCred {
+    pub uid: u32,
+    pub gid: u32,
+    pub pid: Option<i32>,
+}
+
+impl From<tokio::net::unix::UCred> for PeerCred {
+    fn from(c: tokio::net::unix::UCred) -> Self {
+        PeerCred {
+            uid: c.uid(),
+            gid: c.gid(),
+            pid: c.pid(),
+        }
+    }
+}
+
+/// Whether a peer may change state: root, or a member of the admin group
+/// (as primary group, or as a supplementary group read from
+/// `/proc/<pid>/status`).
+pub fn is_admin(cred: &PeerCred, admin_gid: Option<u32>) -> bool {
+    if cred.uid == 0 {
+        return true;
+    }
+    let Some(g) = admin_gid else {
+        return false;
+    };
+    if cred.gid == g {
+        return true;
+    }
+    cred.pid
+        .and_then(|pid| std::fs::read_to_string(format!("/proc/{pid}/status")).ok())
+        .is_some_and(|s| supplementary_groups(&s).contains(&g))
+}
+
+/// The `Groups:` line of a `/proc/<pid>/status` text.
+pub fn supplementary_groups(status: &str) -> Vec<u32> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("Groups:"))
+        .map(|rest| {
+            rest.split_whitespace()
+                .filter_map(|g| g.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The id of a group by name (or a numeric id), from the system's group
+/// database; `None` when there is no such group.
+pub fn group_gid(name: &str) -> io::Result<Option<u32>> {
+    let cname = CString::new(name)
+        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "group name contains NUL"))?;
+    let mut buf: Vec<libc::c_char> = vec![0; 4096];
+    loop {
+        // SAFETY: `grp` and `buf` outlive the call; getgrnam_r writes only
+        // into them and sets `result` to null or to `&grp`.
+        let mut grp: libc::group = unsafe { std::mem::zeroed() };
+        let mut result: *mut libc::group = std::ptr::null_mut();
+        let rc = unsafe {
+            libc::getgrnam_r(
+                cname.as_ptr(),
+                &mut grp,
+                buf.as_mut_ptr(),
+                buf.len(),
+                &mut result,
+            )
+        };
+        if rc == libc::ERANGE && buf.len() < (1 << 20) {
+            buf.resize(buf.len() * 2, 0);
+            continue;
+        }
+        if rc != 0 {
+            return Err(io::Error::from_raw_os_error(rc));
+        }
+        if result.is_null() {
+            return Ok(name.parse::<u32>().ok());
+        }
+        return Ok(Some(grp.gr_gid));
+    }
+}
+
+/// Removes the socket file when dropped.
+#[derive(Debug)]
+pub struct SocketFile {
+    path: PathBuf,
+}
+
+impl SocketFile {
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for SocketFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Creates the listening socket: replaces a stale socket file left by a
+/// dead daemon, refuses a live one or a file that is not a socket, then
+/// applies the mode and group.
+pub fn bind(cfg: &SocketConfig) -> Result<(std::os::unix::net::UnixListener, SocketFile), DaemonError> {
+    let path = cfg.path.clone();
+    let shown = path.display().to_string();
+    let fail = |what: &str, e: &io::Error| DaemonError::Socket {
+        path: shown.clone(),
+        message: format!("{what}: {}", io_message(e)),
+    };
+    match std::fs::symlink_metadata(&path) {
+        Ok(m) if m.file_type().is_socket() => {
+            if std::os::unix::net::UnixStream::connect(&path).is_ok() {
+                return Err(DaemonError::Socket {
+                    path: shown,
+                    message: "another daemon is listening there".into(),
+                });
+            }
+            std::fs::remove_file(&path).map_err(|e| fail("cannot remove stale socket", &e))?;
+            tracing::info!(path = %shown, "removed a stale socket file");
+        }
+        Ok(_) => {
+            return Err(DaemonError::Socket {
+                path: shown,
+                message: "exists and is not a socket".into(),
+            })
+        }
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+        Err(e) => return Err(fail("cannot inspect", &e)),
+    }
+    let listener =
+        std::os::unix::net::UnixListener::bind(&path).map_err(|e| fail("cannot bind", &e))?;
+    let file = SocketFile { path: path.clone() };
+    let mode = cfg.mode_bits().unwrap_or(0o660);
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode))
+        .map_err(|e| fail("cannot set mode", &e))?;
+    if let Some(group) = &cfg.group {
+        let gid = resolve_group("socket.group", group)?;
+        std::os::unix::fs::chown(&path, None, Some(gid))
+            .map_err(|e| fail(&format!("cannot give it to group {group}"), &e))?;
+    }
+    listener
+        .set_nonblocking(true)
+        .map_err(|e| fail("cannot set non-blocking", &e))?;
+    Ok((listener, file))
+}
+
+/// A group's id, or an error naming the key.
+pub fn resolve_group(key: &'static str, name: &str) -> Result<u32, DaemonError> {
+    match group_gid(name) {
+        Ok(Some(g)) => Ok(g),
+        Ok(None) => Err(DaemonError::Group {
+            key,
+            name: name.to_string(),
+            message: "no such group".into(),
+        }),
+        Err(e) => Err(DaemonError::Group {
+            key,
+            name: name.to_string(),
+            message: io_message(&e),
+        }),
+    }
+}
+
+/// What every connection needs.
+pub struct Context {
+    pub shared: Arc<Shared>,
+    /// A receiver that is never read, only resubscribed for each watcher.
+    pub reports: broadcast::Receiver<Arc<Published>>,
+    pub counters: Arc<PublisherCounters>,
+    pub max_line_bytes: usize,
+    pub sensor_period_s: f64,
+}
+
+/// Accepts clients until shutdown; over `max_clients` a client gets an
+/// `ERROR` and is closed.
+pub async fn serve(
+    listener: UnixListener,
+    ctx: Arc<Context>,
+    max_clients: usize,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let limit = Arc::new(Semaphore::new(max_clients));
+    let mut backoff = Duration::from_millis(10);
+    loop {
+        let accepted = tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            a = listener.accept() => a,
+        };
+        let stream = match accepted {
+            Ok((s, _)) => {
+                backoff = Duration::from_millis(10);
+                s
+            }
+            Err(e) => {
+                tracing::warn!("socket accept: {}", io_message(&e));
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(1));
+                continue;
+            }
+        };
+        let Ok(permit) = limit.clone().try_acquire_owned() else {
+            ctx.shared.socket.refused.fetch_add(1, Ordering::Relaxed);
+            let line = Reply::error(format!("too many clients ({max_clients})")).to_line();
+            // A fresh socket's buffer is empty: this does not block.
+            let _ = stream.try_write(line.as_bytes());
+            drop(stream);
+            continue;
+        };
+        let ctx = ctx.clone();
+        let shutdown = shutdown.clone();
+        tokio::spawn(async move {
+            ctx.shared.socket.clients.fetch_add(1, Ordering::Relaxed);
+            Connection::new(stream, &ctx).run(shutdown).await;
+            ctx.shared.socket.clients.fetch_sub(1, Ordering::Relaxed);
+            drop(permit);
+        });
+    }
+}
+
+struct Watch {
+    rx: broadcast::Receiver<Arc<Published>>,
+    decimator: Decimator,
+}
+
+struct Connection<'a> {
+    ctx: &'a Context,
+    cred: Option<PeerCred>,
+    rd: tokio::net::unix::OwnedReadHalf,
+    wr: OwnedWriteHalf,
+    pending: Vec<u8>,
+    watch: Option<Watch>,
+}
+
+enum Event {
+    Stop,
+    Read(io::Result<usize>),
+    Report(Result<Arc<Published>, broadcast::error::RecvError>),
+}
+
+async fn next_report(
+    w: &mut Option<Watch>,
+) -> Result<Arc<Published>, broadcast::error::RecvError> {
+    match w {
+        Some(w) => w.rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+impl<'a> Connection<'a> {
+    fn new(stream: UnixStream, ctx: &'a Context) -> Connection<'a> {
+        let cred = stream.peer_cred().ok().map(PeerCred::from);
+        let (rd, wr) = stream.into_split();
+        Connection {
+            ctx,
+            cred,
+            rd,
+            wr,
+            pending: Vec::new(),
+            watch: None,
+        }
+    }
+
+    async fn run(mut self, mut shutdown: watch::Receiver<bool>) {
+        // Reads are bounded: a line longer than the cap is refused once the
+        // cap is passed, never buffered whole.
+        let mut chunk = vec![0u8; self.ctx.max_line_bytes.clamp(256, 8192)];
+        loop {
+            let ev = tokio::select! {
+                _ = stopped(&mut shutdown) => Event::Stop,
+                r = self.rd.read(&mut chunk) => Event::Read(r),
+                m = next_report(&mut self.watch) => Event::Report(m),
+            };
+            let keep_going = match ev {
+                Event::Stop => false,
+                Event::Read(Ok(0)) | Event::Read(Err(_)) => false,
+                Event::Read(Ok(n)) => {
+                    self.pending.extend_from_slice(&chunk[..n]);
+                    self.handle_input(&mut shutdown).await
+                }
+                Event::Report(Ok(p)) => {
+                    self.ctx.counters.received.fetch_add(1, Ordering::Relaxed);
+                    self.send_report(&p, &mut shutdown).await
+                }
+                Event::Report(Err(broadcast::error::RecvError::Lagged(k))) => {
+                    self.ctx.counters.dropped.fetch_add(k, Ordering::Relaxed);
+                    true
+                }
+                Event::Report(Err(broadcast::error::RecvError::Closed)) => {
+                    self.set_watch(None);
+                    true
+                }
+            };
+            if !keep_going {
+                break;
+            }
+        }
+        self.set_watch(None);
+    }
+
+    fn set_watch(&mut self, w: Option<Watch>) {
+        let watchers = &self.ctx.shared.socket.watchers;
+        if self.watch.is_some() {
+            watchers.fetch_sub(1, Ordering::Relaxed);
+        }
+        if w.is_some() {
+            watchers.fetch_add(1, Ordering::Relaxed);
+        }
+        self.watch = w;
+    }
+
+    /// Writes a line; false when the client is gone or the daemon stops.
+    async fn write(&mut self, line: &str, shutdown: &mut watch::Receiver<bool>) -> bool {
+        tokio::select! {
+            _ = stopped(shutdown) => false,
+            r = self.wr.write_all(line.as_bytes()) => r.is_ok(),
+        }
+    }
+
+    async fn send_report(&mut self, p: &Published, shutdown: &mut watch::Receiver<bool>) -> bool {
+        let Some(w) = self.watch.as_mut() else {
+            return true;
+        };
+        if !w.decimator.pass(p.att.t_s) {
+            return true;
+        }
+        let mut lines = Reply::Att(Att::from_published(p)).to_line();
+        if let Some(t) = &p.truth {
+            lines.push_str(&Reply::Sim(Sim::from_truth(p.att.seq, t, p.unix_s)).to_line());
+        }
+        self.write(&lines, shutdown).await
+    }
+
+    async fn handle_input(&mut self, shutdown: &mut watch::Receiver<bool>) -> bool {
+        let max = self.ctx.max_line_bytes;
+        while let Some(pos) = self.pending.iter().position(|b| *b == b'\n') {
+            let line: Vec<u8> = self.pending.drain(..=pos).collect();
+            let text = &line[..line.len() - 1];
+            let text = text.strip_suffix(b"\r").unwrap_or(text);
+            if text.len() > max {
+                return self.refuse_long_line(shutdown).await;
+            }
+            if text.iter().all(|b| b.is_ascii_whitespace()) {
+                continue;
+            }
+            let reply = match std::str::from_utf8(text) {
+                Ok(s) => self.handle_request(s).await,
+                Err(_) => Some(Reply::error("bad JSON: not UTF-8")),
+            };
+            if let Some(Reply::Error(_)) = &reply {
+                self.ctx
+                    .shared
+                    .socket
+                    .bad_requests
+                    .fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some(r) = reply {
+                if !self.write(&r.to_line(), shutdown).await {
+                    return false;
+                }
+            }
+        }
+        if self.pending.len() > max {
+            return self.refuse_long_line(shutdown).await;
+        }
+        true
+    }
+
+    async fn refuse_long_line(&mut self, shutdown: &mut watch::Receiver<bool>) -> bool {
+        self.ctx
+            .shared
+            .socket
+            .bad_requests
+            .fetch_add(1, Ordering::Relaxed);
+        let max = self.ctx.max_line_bytes;
+        let line = Reply::error(format!("request line longer than {max} bytes; closing")).to_line();
+        let _ = self.write(&line, shutdown).await;
+        false
+    }
+
+    async fn handle_request(&mut self, line: &str) -> Option<Reply> {
+        let req = match Request::parse(line) {
+            Ok(r) => r,
+            Err(msg) => return Some(Reply::error(msg)),
+        };
+        if req.is_state_changing() {
+            let admin = self
+                .cred
+                .is_some_and(|c| is_admin(&c, self.ctx.shared.admin_gid));
+            if !admin {
+                let who = match &self.ctx.shared.admin_group {
+                    Some(g) => format!("root or a member of group {g}"),
+                    None => "root".to_string(),
+                };
+                return Some(Reply::error(format!(
+                    "permission denied: this command changes state and needs {who}"
+                )));
+            }
+        }
+        match req {
+            Request::Poll => Some(self.poll().await),
+            Request::Watch { enable, rate_hz } => {
+                if !enable {
+                    self.set_watch(None);
+                    return None;
+                }
+                if let Some(r) = rate_hz {
+                    if !(r.is_finite() && r > 0.0) {
+                        return Some(Reply::error(format!(
+                            "watch rate_hz {r} must be a positive number"
+                        )));
+                    }
+                }
+                let w = Watch {
+                    rx: self.ctx.reports.resubscribe(),
+                    decimator: Decimator::new(rate_hz, self.ctx.sensor_period_s),
+                };
+                self.set_watch(Some(w));
+                None
+            }
+            Request::Status => Some(Reply::Status(Box::new(self.ctx.shared.status()))),
+            Request::Version => Some(Reply::Version(Version::current())),
+            Request::Calibrate { action, .. } => Some(Reply::error(format!(
+                "calibrate {action}: calibration is not available in this build"
+            ))),
+        }
+    }
+
+    async fn poll(&self) -> Reply {
+        let mut latest = self.ctx.shared.latest.clone();
+        // Right after start there may be no report yet: wait a little.
+        let current = match tokio::time::timeout(
+            Duration::from_secs(2),
+            latest.wait_for(|v| v.is_some()),
+        )
+        .await
+        {
+            Ok(Ok(v)) => v.clone(),
+            _ => None,
+        };
+        match current {
+            Some(p) => Reply::Att(Att::from_published(&p)),
+            None => Reply::error("no report yet: the sensors have produced nothing"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn groups_line_is_parsed() {
+        let s = "Name:\tx\nUid:\t1000\t1000\t1000\t1000\nGid:\t100\t100\t100\t100\nGroups:\t4 24 27 1001 \nNSpid:\t1\n";
+        assert_eq!(supplementary_groups(s), vec![4, 24, 27, 1001]);
+        assert_eq!(supplementary_groups("Groups:\t\n"), Vec::<u32>::new());
+        assert_eq!(supplementary_groups("Name: x\n"), Vec::<u32>::new());
+    }
+
+    #[test]
+    fn admin_is_root_or_admin_group_member() {
+        let root = PeerCred {
+            uid: 0,
+            gid: 0,
+            pid: None,
+        };
+        assert!(is_admin(&root, None));
+        let user = PeerCred {
+            uid: 1000,
+            gid: 1000,
+            pid: None,
+        };
+        assert!(!is_admin(&user, None));
+        assert!(is_admin(&user, Some(1000)));
+        assert!(!is_admin(&user, Some(4242)));
+        // Supplementary groups of this very process.
+        let me = std::process::id() as i32;
+        let status = std::fs::read_to_string(format!("/proc/{me}/status")).unwrap();
+        let groups = supplementary_groups(&status);
+        let other = PeerCred {
+            uid: 1000,
+            gid: 999_999,
+            pid: Some(me),
+        };
+        if let Some(g) = groups.iter().find(|g| **g != 999_999) {
+            assert!(is_admin(&other, Some(*g)));
+        }
+        assert!(!is_admin(&other, Some(999_998)));
+    }
+
+    #[test]
+    fn groups_resolve_by_name_and_number() {
+        assert_eq!(group_gid("root").unwrap(), Some(0));
+        assert_eq!(group_gid("no-such-group-xyz").unwrap(), None);
+        assert_eq!(group_gid("4321").unwrap(), Some(4321));
+    }
+}

@@ -1,0 +1,210 @@
+//! Shared counters of the publishers and the `STATUS` report built from
+//! them. Counters are atomics: publishers bump them without locks and never
+//! wait on a reader of `STATUS`.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use tokio::sync::watch;
+
+use crate::acquisition::{AcqStatus, Published};
+use crate::protocol::{
+    CoreStatus, DeclinationStatus, LastReport, OutputsStatus, PublisherStatus, SensorsStatus,
+    SinkStatus, SocketStatus, Status, PROTO_VERSION, RELEASE,
+};
+
+/// A subscriber of the report broadcast.
+#[derive(Debug, Default)]
+pub struct PublisherCounters {
+    pub name: String,
+    pub received: AtomicU64,
+    /// Reports missed because the subscriber fell behind (broadcast lag).
+    pub dropped: AtomicU64,
+}
+
+impl PublisherCounters {
+    pub fn new(name: &str) -> Arc<PublisherCounters> {
+        Arc::new(PublisherCounters {
+            name: name.to_string(),
+            ..Default::default()
+        })
+    }
+    pub fn snapshot(&self) -> PublisherStatus {
+        PublisherStatus {
+            name: self.name.clone(),
+            received: self.received.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// The Unix socket server's counters.
+#[derive(Debug, Default)]
+pub struct SocketCounters {
+    pub clients: AtomicU64,
+    pub watchers: AtomicU64,
+    pub refused: AtomicU64,
+    pub bad_requests: AtomicU64,
+}
+
+/// One NMEA sink's counters.
+#[derive(Debug, Default)]
+pub struct SinkCounters {
+    pub kind: String,
+    pub address: String,
+    pub clients: AtomicU64,
+    pub sent: AtomicU64,
+    pub dropped: AtomicU64,
+    pub errors: AtomicU64,
+    pub refused: AtomicU64,
+    pub reopen_attempts: AtomicU64,
+    pub state: Mutex<String>,
+    pub last_error: Mutex<Option<String>>,
+}
+
+impl SinkCounters {
+    pub fn new(kind: &str, address: &str) -> Arc<SinkCounters> {
+        Arc::new(SinkCounters {
+            kind: kind.into(),
+            address: address.into(),
+            state: Mutex::new("ok".into()),
+            ..Default::default()
+        })
+    }
+    pub fn set_state(&self, s: &str) {
+        if let Ok(mut g) = self.state.lock() {
+            *g = s.to_string();
+        }
+    }
+    pub fn set_error(&self, e: String) {
+        self.errors.fetch_add(1, Ordering::Relaxed);
+        if let Ok(mut g) = self.last_error.lock() {
+            *g = Some(e);
+        }
+    }
+    pub fn snapshot(&self) -> SinkStatus {
+        SinkStatus {
+            kind: self.kind.clone(),
+            address: self.address.clone(),
+            state: self.state.lock().map(|s| s.clone()).unwrap_or_default(),
+            clients: self.clients.load(Ordering::Relaxed),
+            sent: self.sent.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+            errors: self.errors.load(Ordering::Relaxed),
+            reopen_attempts: self.reopen_attempts.load(Ordering::Relaxed),
+            last_error: self.last_error.lock().ok().and_then(|e| e.clone()),
+        }
+    }
+}
+
+/// What live settings are in force (changed by SIGHUP).
+#[derive(Debug, Clone, Default)]
+pub struct Live {
+    pub declination: DeclinationStatus,
+    pub calibrated: bool,
+}
+
+/// Everything `STATUS` reads.
+#[derive(Debug)]
+pub struct Shared {
+    pub started: Instant,
+    pub config_name: String,
+    pub backend: String,
+    pub rate_hz: f64,
+    pub socket_path: String,
+    pub max_clients: u64,
+    pub acq: Arc<Mutex<AcqStatus>>,
+    pub socket: SocketCounters,
+    pub publishers: Mutex<Vec<Arc<PublisherCounters>>>,
+    pub sinks: Mutex<Vec<Arc<SinkCounters>>>,
+    pub latest: watch::Receiver<Option<Arc<Published>>>,
+    pub live: Mutex<Live>,
+    /// Group id allowed to change state, besides root.
+    pub admin_gid: Option<u32>,
+    pub admin_group: Option<String>,
+}
+
+impl Shared {
+    pub fn add_publisher(&self, name: &str) -> Arc<PublisherCounters> {
+        let c = PublisherCounters::new(name);
+        if let Ok(mut v) = self.publishers.lock() {
+            v.push(c.clone());
+        }
+        c
+    }
+
+    pub fn add_sink(&self, s: Arc<SinkCounters>) {
+        if let Ok(mut v) = self.sinks.lock() {
+            v.push(s);
+        }
+    }
+
+    /// The `STATUS` report now.
+    pub fn status(&self) -> Status {
+        let acq = self.acq.lock().map(|a| a.clone()).unwrap_or_default();
+        let publishers: Vec<PublisherStatus> = self
+            .publishers
+            .lock()
+            .map(|v| v.iter().map(|p| p.snapshot()).collect())
+            .unwrap_or_default();
+        let socket_dropped = publishers
+            .iter()
+            .filter(|p| p.name == "socket")
+            .map(|p| p.dropped)
+            .sum();
+        let sinks = self
+            .sinks
+            .lock()
+            .map(|v| v.iter().map(|s| s.snapshot()).collect())
+            .unwrap_or_default();
+        let live = self.live.lock().map(|l| l.clone()).unwrap_or_default();
+        let last_report = self.latest.borrow().as_ref().map(|p| LastReport {
+            seq: p.att.seq,
+            age_s: p.produced.elapsed().as_secs_f64(),
+            flags: p.att.flags.names().iter().map(|s| s.to_string()).collect(),
+        });
+        Status {
+            release: RELEASE.into(),
+            proto: PROTO_VERSION,
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            config: self.config_name.clone(),
+            sensors: SensorsStatus {
+                backend: self.backend.clone(),
+                rate_hz: self.rate_hz,
+                cycles: acq.cycles,
+                cycle_errors: acq.cycle_errors,
+                overruns: acq.overruns,
+                last_error: acq.last_error.clone(),
+                devices: acq.devices.clone(),
+            },
+            core: CoreStatus {
+                mag_samples: acq.core.mag_samples,
+                tilt_samples: acq.core.tilt_samples,
+                mag_rejected: acq.core.mag_rejected,
+                tilt_rejected: acq.core.tilt_rejected,
+                offset_refreshes: acq.core.offset_refreshes,
+                offset_jumps: acq.core.offset_jumps,
+                reports: acq.core.reports,
+                offset_estimate: acq.offset_estimate,
+                offset_rate_per_s: acq.offset_rate_per_s,
+            },
+            calibrated: live.calibrated,
+            declination: live.declination,
+            last_report,
+            outputs: OutputsStatus {
+                socket: SocketStatus {
+                    path: self.socket_path.clone(),
+                    clients: self.socket.clients.load(Ordering::Relaxed),
+                    max_clients: self.max_clients,
+                    watchers: self.socket.watchers.load(Ordering::Relaxed),
+                    refused: self.socket.refused.load(Ordering::Relaxed),
+                    dropped: socket_dropped,
+                    bad_requests: self.socket.bad_requests.load(Ordering::Relaxed),
+                },
+                nmea: sinks,
+                publishers,
+            },
+        }
+    }
+}
