@@ -459,7 +459,10 @@ mod tests {
         let v = serde_json::to_value(Att::from_attitude(&a, 0.0)).unwrap();
         assert!(v["heading"].is_null());
         assert!(v["mheading"].is_null());
-        assert_eq!(v["flags"], serde_json::json!(["uncalibrated", "heading_invalid"]));
+        assert_eq!(
+            v["flags"],
+            serde_json::json!(["uncalibrated", "heading_invalid"])
+        );
     }
 
     #[test]
@@ -475,7 +478,7 @@ mod tests {
     #[test]
     fn time_has_milliseconds_and_round_trips() {
         assert_eq!(iso8601_ms(0.0), "1970-01-01T00:00:00.000Z");
-        assert_eq!(iso8601_ms(1_797_224_400.1234), "2026-12-14T05:00:00.123Z");
+        assert_eq!(iso8601_ms(1_797_224_400.123_4), "2026-12-14T05:00:00.123Z");
         let t = parse_iso8601("2026-12-14T05:00:00.123Z").unwrap();
         assert!((t - 1_797_224_400.123).abs() < 1e-6);
     }

@@ -158,7 +158,9 @@ pub fn parse(name: &str, text: &str) -> Result<Recording, RecordingError> {
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
     let Some((header_line, header)) = lines.next() else {
-        return Err(file_err("empty: expected a header line like t,mx,my,mz".into()));
+        return Err(file_err(
+            "empty: expected a header line like t,mx,my,mz".into(),
+        ));
     };
     let columns: Vec<&str> = header.split(',').map(str::trim).collect();
     let mut roles = Vec::with_capacity(columns.len());
@@ -425,12 +427,18 @@ mod tests {
     #[test]
     fn errors_name_file_and_line() {
         let e = parse("a.csv", "t,mx,my,mz\n0,1,2,3\n\n0.1,1,2\n").unwrap_err();
-        assert_eq!(e.to_string(), "a.csv:4: expected 4 fields (t,mx,my,mz), found 3");
+        assert_eq!(
+            e.to_string(),
+            "a.csv:4: expected 4 fields (t,mx,my,mz), found 3"
+        );
         let e = parse("a.csv", "t,mx,my,mz\n0,1,x2,3\n").unwrap_err();
         assert_eq!(e.to_string(), "a.csv:2: column my: \"x2\" is not a number");
         let e = parse("acc.csv", "t_s,x_g,y_g,z_g\n0,0,0,-1\n").unwrap_err();
         assert!(e.to_string().starts_with("acc.csv:1: header"), "{e}");
-        assert!(parse("e.csv", "").unwrap_err().to_string().starts_with("e.csv: empty"));
+        assert!(parse("e.csv", "")
+            .unwrap_err()
+            .to_string()
+            .starts_with("e.csv: empty"));
     }
 
     #[test]
@@ -460,7 +468,10 @@ mod tests {
         let mut w = Writer::new(Vec::new()).unwrap();
         w.write(&a).unwrap();
         let text = String::from_utf8(w.into_inner()).unwrap();
-        assert_eq!(text, "t,mx,my,mz,pitch,roll\n1.250000,21.1309,-3.0000,45.3154,2.5000,-1.0000\n");
+        assert_eq!(
+            text,
+            "t,mx,my,mz,pitch,roll\n1.250000,21.1309,-3.0000,45.3154,2.5000,-1.0000\n"
+        );
         let r = parse("w.csv", &text).unwrap();
         assert_eq!(r.rows[0].mag, a.raw_body_ut);
         assert_eq!(r.rows[0].pitch_roll_deg, Some((2.5, -1.0)));
@@ -469,7 +480,10 @@ mod tests {
     #[test]
     fn replay_of_a_level_turn_gives_known_headings() {
         // Level, 50 uT at dip 65: heading h has body field (H cos h, -H sin h, Z).
-        let (h, z) = (50.0 * 65f64.to_radians().cos(), 50.0 * 65f64.to_radians().sin());
+        let (h, z) = (
+            50.0 * 65f64.to_radians().cos(),
+            50.0 * 65f64.to_radians().sin(),
+        );
         let rows: Vec<Row> = (0..8)
             .map(|k| {
                 let hd = (k as f64 * 45.0).to_radians();
@@ -507,7 +521,10 @@ mod tests {
         assert_eq!(r.rows.len(), 541);
         assert_eq!(r.rows[0].mag, [9996.0, -9059.0, 5700.0]);
         let e = read_file(&Path::new(DATA).join("full-sphere-accel.csv")).unwrap_err();
-        assert!(e.to_string().contains("full-sphere-accel.csv:1: header"), "{e}");
+        assert!(
+            e.to_string().contains("full-sphere-accel.csv:1: header"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -517,7 +534,8 @@ mod tests {
         assert_eq!(c.offset_ut, Vector3::new(1.0, 2.0, 3.0));
         assert_eq!(c.matrix[(0, 0)], 1.1);
         assert_eq!(c.matrix[(1, 1)], 0.9);
-        let j = r#"{"offset_ut":[1,2,3],"matrix":[[1,0.05,0],[0.05,1,0],[0,0,1]],"residual_ut":0.2}"#;
+        let j =
+            r#"{"offset_ut":[1,2,3],"matrix":[[1,0.05,0],[0.05,1,0],[0,0,1]],"residual_ut":0.2}"#;
         let c = parse_calibration("c.json", j).unwrap();
         assert_eq!(c.matrix[(0, 1)], 0.05);
         assert_eq!(c.residual_ut, 0.2);

@@ -108,18 +108,25 @@ impl Client {
     fn send(&mut self, req: serde_json::Value) -> Result<(), Failure> {
         let mut line = req.to_string();
         line.push('\n');
-        self.writer
-            .write_all(line.as_bytes())
-            .map_err(|e| Failure(format!("{}: {}", self.path.display(), config::io_message(&e))))
+        self.writer.write_all(line.as_bytes()).map_err(|e| {
+            Failure(format!(
+                "{}: {}",
+                self.path.display(),
+                config::io_message(&e)
+            ))
+        })
     }
 
     /// The next reply line, parsed; `None` at end of stream.
     fn next(&mut self) -> Result<Option<(String, serde_json::Value)>, Failure> {
         let mut line = String::new();
-        let n = self
-            .reader
-            .read_line(&mut line)
-            .map_err(|e| Failure(format!("{}: {}", self.path.display(), config::io_message(&e))))?;
+        let n = self.reader.read_line(&mut line).map_err(|e| {
+            Failure(format!(
+                "{}: {}",
+                self.path.display(),
+                config::io_message(&e)
+            ))
+        })?;
         if n == 0 {
             return Ok(None);
         }
@@ -232,7 +239,11 @@ fn status_text(s: &Status) -> String {
     ));
     line(format!(
         "calibration: {}",
-        if s.calibrated { "active" } else { "none (uncalibrated)" }
+        if s.calibrated {
+            "active"
+        } else {
+            "none (uncalibrated)"
+        }
     ));
     line(format!(
         "declination: {}",
@@ -303,7 +314,9 @@ fn out(line: &str) -> bool {
 fn get(path: &Path, json: bool) -> Result<(), Failure> {
     let mut c = Client::connect(path)?;
     c.writer.set_read_timeout(Some(Duration::from_secs(5)))?;
-    c.reader.get_ref().set_read_timeout(Some(Duration::from_secs(5)))?;
+    c.reader
+        .get_ref()
+        .set_read_timeout(Some(Duration::from_secs(5)))?;
     c.send(serde_json::json!({"cmd": "poll"}))?;
     let (line, v) = c.reply()?;
     if json {
@@ -347,7 +360,9 @@ fn watch(path: &Path, json: bool, rate: Option<f64>) -> Result<(), Failure> {
 
 fn status(path: &Path, json: bool) -> Result<(), Failure> {
     let mut c = Client::connect(path)?;
-    c.reader.get_ref().set_read_timeout(Some(Duration::from_secs(5)))?;
+    c.reader
+        .get_ref()
+        .set_read_timeout(Some(Duration::from_secs(5)))?;
     c.send(serde_json::json!({"cmd": "status"}))?;
     let (line, v) = c.reply()?;
     if json {
@@ -355,7 +370,9 @@ fn status(path: &Path, json: bool) -> Result<(), Failure> {
     } else {
         let r: Reply = serde_json::from_value(v)?;
         let Reply::Status(s) = r else {
-            return Err(Failure("compassd answered status with another report".into()));
+            return Err(Failure(
+                "compassd answered status with another report".into(),
+            ));
         };
         print!("{}", status_text(&s));
     }

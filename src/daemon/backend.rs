@@ -46,9 +46,7 @@ pub fn check(cfg: &Config) -> Vec<Problem> {
 }
 
 /// The sensor source named by `sensors.backend`, and the core's configuration.
-pub fn build_source(
-    cfg: &Config,
-) -> Result<(Box<dyn SensorSource>, CompassConfig), ConfigError> {
+pub fn build_source(cfg: &Config) -> Result<(Box<dyn SensorSource>, CompassConfig), ConfigError> {
     let compass = compass_config(cfg).map_err(|p| ConfigError::Invalid(vec![p]))?;
     let source: Box<dyn SensorSource> = match cfg.sensors.backend.as_str() {
         "sim" => Box::new(
@@ -150,7 +148,10 @@ impl SensorSource for PlaceholderSource {
                 }),
             ));
         }
-        ev.push((now_s, SensorEvent::Mag(MagSample::FieldUt([sensor.x, sensor.y, sensor.z]))));
+        ev.push((
+            now_s,
+            SensorEvent::Mag(MagSample::FieldUt([sensor.x, sensor.y, sensor.z])),
+        ));
         self.last_good_s = Some(now_s);
         Ok(ev)
     }
@@ -210,6 +211,9 @@ mod tests {
         let Err(e) = build_source(&cfg) else {
             panic!("built")
         };
-        assert_eq!(e.to_string(), "sensors.backend: unknown backend \"ouija\"; known: sim");
+        assert_eq!(
+            e.to_string(),
+            "sensors.backend: unknown backend \"ouija\"; known: sim"
+        );
     }
 }

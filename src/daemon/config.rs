@@ -459,13 +459,15 @@ impl Loaded {
             if p.location.is_some() {
                 continue;
             }
-            if self
-                .overridden
-                .iter()
-                .any(|k| p.key == *k || p.key.starts_with(&format!("{k}.")))
-            {
+            if self.overridden.iter().any(|k| {
+                p.key == *k
+                    || p.key.starts_with(&format!("{k}."))
+                    || k.starts_with(&format!("{}.", p.key))
+            }) {
                 p.location = Some("--set".into());
-            } else if let Some(line) = doc.as_ref().and_then(|d| key_line(d, &self.source.text, &p.key))
+            } else if let Some(line) = doc
+                .as_ref()
+                .and_then(|d| key_line(d, &self.source.text, &p.key))
             {
                 p.location = Some(format!("{}:{line}", self.source.name));
             }
@@ -552,7 +554,11 @@ fn parse_error(source: &ConfigSource, e: &toml::de::Error) -> ConfigError {
 /// 1-based line of a byte offset.
 pub fn line_of(text: &str, offset: usize) -> usize {
     let end = offset.min(text.len());
-    text.as_bytes()[..end].iter().filter(|b| **b == b'\n').count() + 1
+    text.as_bytes()[..end]
+        .iter()
+        .filter(|b| **b == b'\n')
+        .count()
+        + 1
 }
 
 /// The dotted key whose key or value span holds `offset`, deepest first.
@@ -612,7 +618,9 @@ fn apply_override(
         message,
     };
     let Some((key, raw)) = spec.split_once('=') else {
-        return Err(bad("expected KEY=VALUE, e.g. socket.path=/tmp/c.sock".into()));
+        return Err(bad(
+            "expected KEY=VALUE, e.g. socket.path=/tmp/c.sock".into()
+        ));
     };
     let key = key.trim();
     if key.is_empty() || key.split('.').any(|p| p.trim().is_empty()) {
@@ -652,12 +660,7 @@ fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         match entry {
             toml::Value::Table(inner) => t = inner,
-            other => {
-                return Err(format!(
-                    "{so_far} is a {}, not a table",
-                    other.type_str()
-                ))
-            }
+            other => return Err(format!("{so_far} is a {}, not a table", other.type_str())),
         }
     }
     Ok(())
@@ -720,7 +723,10 @@ pub fn validate(c: &Config) -> Vec<Problem> {
     if c.socket.mode_bits().is_none() {
         out.push(problem(
             "socket.mode",
-            format!("{:?} is not an octal file mode like \"0660\"", c.socket.mode),
+            format!(
+                "{:?} is not an octal file mode like \"0660\"",
+                c.socket.mode
+            ),
         ));
     }
     if c.socket.max_clients == 0 || c.socket.max_clients > 4096 {
@@ -746,7 +752,15 @@ pub fn validate(c: &Config) -> Vec<Problem> {
             ),
         ));
     }
-    finite_in(&mut out, "sensors.rate_hz", c.sensors.rate_hz, 0.0, 1000.0, false, " Hz");
+    finite_in(
+        &mut out,
+        "sensors.rate_hz",
+        c.sensors.rate_hz,
+        0.0,
+        1000.0,
+        false,
+        " Hz",
+    );
 
     if let Err(e) = Mounting::from_name(&c.core.mounting) {
         out.push(problem("core.mounting", e.to_string()));
@@ -759,11 +773,51 @@ pub fn validate(c: &Config) -> Vec<Problem> {
         let lim = crate::core::frame::MAX_TRIM_DEG;
         finite_in(&mut out, key, v, -lim, lim, true, " deg");
     }
-    finite_in(&mut out, "core.damping_s", c.core.damping_s, 0.0, 600.0, true, " s");
-    finite_in(&mut out, "core.rot_tau_s", c.core.rot_tau_s, 0.0, 600.0, true, " s");
-    finite_in(&mut out, "core.tilt_tau_s", c.core.tilt_tau_s, 0.0, 600.0, true, " s");
-    finite_in(&mut out, "core.tilt_stale_s", c.core.tilt_stale_s, 0.0, 3600.0, false, " s");
-    finite_in(&mut out, "core.max_tilt_deg", c.core.max_tilt_deg, 0.0, 90.0, false, " deg");
+    finite_in(
+        &mut out,
+        "core.damping_s",
+        c.core.damping_s,
+        0.0,
+        600.0,
+        true,
+        " s",
+    );
+    finite_in(
+        &mut out,
+        "core.rot_tau_s",
+        c.core.rot_tau_s,
+        0.0,
+        600.0,
+        true,
+        " s",
+    );
+    finite_in(
+        &mut out,
+        "core.tilt_tau_s",
+        c.core.tilt_tau_s,
+        0.0,
+        600.0,
+        true,
+        " s",
+    );
+    finite_in(
+        &mut out,
+        "core.tilt_stale_s",
+        c.core.tilt_stale_s,
+        0.0,
+        3600.0,
+        false,
+        " s",
+    );
+    finite_in(
+        &mut out,
+        "core.max_tilt_deg",
+        c.core.max_tilt_deg,
+        0.0,
+        90.0,
+        false,
+        " deg",
+    );
     match c.core.offset_refresh {
         OffsetRefresh::EverySample => {}
         OffsetRefresh::EveryN(n) => {
@@ -782,7 +836,15 @@ pub fn validate(c: &Config) -> Vec<Problem> {
     }
 
     if let Some(d) = c.declination.fixed_deg {
-        finite_in(&mut out, "declination.fixed_deg", d, -180.0, 180.0, true, " deg");
+        finite_in(
+            &mut out,
+            "declination.fixed_deg",
+            d,
+            -180.0,
+            180.0,
+            true,
+            " deg",
+        );
     }
 
     let n = &c.nmea;
@@ -810,7 +872,15 @@ pub fn validate(c: &Config) -> Vec<Problem> {
         }
     }
     for (k, r) in n.rate_hz.pairs() {
-        finite_in(&mut out, &format!("nmea.rate_hz.{k}"), r, 0.0, 50.0, true, " Hz");
+        finite_in(
+            &mut out,
+            &format!("nmea.rate_hz.{k}"),
+            r,
+            0.0,
+            50.0,
+            true,
+            " Hz",
+        );
     }
     if !n.tcp.listen.is_empty() {
         if let Err(e) = n.tcp.listen.to_socket_addrs() {
@@ -989,11 +1059,18 @@ mod tests {
     fn wrong_type_and_syntax_give_the_line() {
         let e = load(src("[sensors]\n\nrate_hz = \"fast\"\n"), &[]).unwrap_err();
         let s = e.to_string();
-        assert!(s.starts_with("test.toml:3: sensors.rate_hz: invalid type"), "{s}");
+        assert!(
+            s.starts_with("test.toml:3: sensors.rate_hz: invalid type"),
+            "{s}"
+        );
         let e = load(src("[core]\ndamping_s = 1\n[core\n"), &[]).unwrap_err();
         assert!(e.to_string().starts_with("test.toml:3: "), "{e}");
         let e = load(src("[bogus]\nx = 1\n"), &[]).unwrap_err();
-        assert!(e.to_string().starts_with("test.toml:1: bogus: unknown field `bogus`"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("test.toml:1: bogus: unknown field `bogus`"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1025,11 +1102,19 @@ mod tests {
     fn bad_overrides_name_the_key() {
         let e = load(src(""), &["socket.pth=/x".to_string()]).unwrap_err();
         assert!(
-            e.to_string().starts_with("--set socket.pth=/x: unknown field `pth`"),
+            e.to_string()
+                .starts_with("--set socket.pth=/x: unknown field `pth`"),
             "{e}"
         );
-        let e = load(src("[socket]\nmode = \"0600\"\n"), &["socket=3".to_string()]).unwrap_err();
-        assert_eq!(e.to_string(), "--set socket=3: socket is a table; set one of its keys");
+        let e = load(
+            src("[socket]\nmode = \"0600\"\n"),
+            &["socket=3".to_string()],
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--set socket=3: socket is a table; set one of its keys"
+        );
         let e = load(src(""), &["socket=3".to_string()]).unwrap_err();
         assert_eq!(
             e.to_string(),
@@ -1039,7 +1124,8 @@ mod tests {
         assert!(e.to_string().starts_with("--set socket.path.x=3: "), "{e}");
         let e = load(src(""), &["sensors.rate_hz=fast".to_string()]).unwrap_err();
         assert!(
-            e.to_string().starts_with("--set sensors.rate_hz=fast: invalid type: string"),
+            e.to_string()
+                .starts_with("--set sensors.rate_hz=fast: invalid type: string"),
             "{e}"
         );
         let e = load(src(""), &["novalue".to_string()]).unwrap_err();
@@ -1067,10 +1153,23 @@ talker = \"hc\"
             lines[0],
             "test.toml:2: socket.mode: \"0999\" is not an octal file mode like \"0660\""
         );
-        assert_eq!(lines[1], "test.toml:3: socket.max_clients: 0 is outside [1, 4096]");
-        assert_eq!(lines[2], "--set: sensors.backend: unknown backend \"ouija\"; known: sim");
-        assert!(lines[3].starts_with("test.toml:6: core.mounting: "), "{}", lines[3]);
-        assert_eq!(lines[4], "test.toml:7: core.damping_s: -1 is outside [0, 600] s");
+        assert_eq!(
+            lines[1],
+            "test.toml:3: socket.max_clients: 0 is outside [1, 4096]"
+        );
+        assert_eq!(
+            lines[2],
+            "--set: sensors.backend: unknown backend \"ouija\"; known: sim"
+        );
+        assert!(
+            lines[3].starts_with("test.toml:6: core.mounting: "),
+            "{}",
+            lines[3]
+        );
+        assert_eq!(
+            lines[4],
+            "test.toml:7: core.damping_s: -1 is outside [0, 600] s"
+        );
         assert_eq!(
             lines[5],
             "test.toml:10: nmea.talker: \"hc\" is not a two-letter talker ID like \"HC\""
@@ -1103,11 +1202,18 @@ talker = \"hc\"
         let l = load(src("[core]\noffset_refresh = { every_n = 10 }\n"), &[]).unwrap();
         assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EveryN(10));
         let l = load(src("[core]\noffset_refresh = { every_s = 2.5 }\n"), &[]).unwrap();
-        assert_eq!(l.config.core.offset_refresh.schedule(), OffsetSchedule::EverySeconds(2.5));
+        assert_eq!(
+            l.config.core.offset_refresh.schedule(),
+            OffsetSchedule::EverySeconds(2.5)
+        );
         let l = load(src("[core]\noffset_refresh = \"every_sample\"\n"), &[]).unwrap();
         assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EverySample);
         let e = load(src("[core]\noffset_refresh = \"weekly\"\n"), &[]).unwrap_err();
-        assert!(e.to_string().starts_with("test.toml:2: core.offset_refresh: "), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("test.toml:2: core.offset_refresh: "),
+            "{e}"
+        );
     }
 
     #[test]

@@ -154,7 +154,11 @@ fn bind_udp(target: &str) -> Result<(std::net::UdpSocket, std::net::SocketAddr),
         .map_err(|e| fail(format!("cannot resolve: {}", io_message(&e))))?
         .next()
         .ok_or_else(|| fail("cannot resolve: no address".into()))?;
-    let local = if addr.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
+    let local = if addr.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
     let sock = std::net::UdpSocket::bind(local)
         .map_err(|e| fail(format!("cannot bind a local socket: {}", io_message(&e))))?;
     // Broadcast targets (x.x.x.255) need SO_BROADCAST; harmless otherwise.
@@ -244,6 +248,10 @@ pub async fn serve(
             .map(|d| d.1)
             .unwrap_or(DeclinationSource::None),
     };
+    // Subscribers that must see every report subscribe before the first one.
+    let latest_sub = tx.subscribe();
+    let nmea_sub = tx.subscribe();
+    let record_sub = record.as_ref().map(|_| tx.subscribe());
     let acq = acquisition::spawn(source, Compass::new(compass_cfg), tx.clone())
         .map_err(|e| DaemonError::Start(format!("acquisition thread: {}", io_message(&e))))?;
 
@@ -272,7 +280,7 @@ pub async fn serve(
 
     // The poll cache.
     {
-        let mut rx = template_rx.resubscribe();
+        let mut rx = latest_sub;
         let counters = shared.add_publisher("latest");
         let mut stop = stop_rx.clone();
         tasks.spawn(async move {
@@ -340,18 +348,19 @@ pub async fn serve(
         }
         drop(sent_template);
         tasks.spawn(nmea_out::run_encoder(
-            template_rx.resubscribe(),
+            nmea_sub,
             settings_rx,
             sensor_period_s,
             sent_tx,
             shared.add_publisher("nmea"),
             stop_rx.clone(),
         ));
+    } else {
+        drop(nmea_sub);
     }
 
     // The recorder, on its own thread: file writes block.
-    if let Some((path, writer)) = record {
-        let rx = template_rx.resubscribe();
+    if let (Some((path, writer)), Some(rx)) = (record, record_sub) {
         let counters = shared.add_publisher("recorder");
         let stop = stop_threads.clone();
         let h = std::thread::Builder::new()
@@ -370,7 +379,12 @@ pub async fn serve(
         sensor_period_s,
     });
     drop(template_rx);
-    tasks.spawn(socket::serve(unix, ctx, cfg.socket.max_clients, stop_rx.clone()));
+    tasks.spawn(socket::serve(
+        unix,
+        ctx,
+        cfg.socket.max_clients,
+        stop_rx.clone(),
+    ));
 
     // Tell systemd (a no-op elsewhere).
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
@@ -515,7 +529,10 @@ fn reload(
             let _ = commands.send(CoreCommand::SetDamping(n.core.damping_s));
         } else if key == "declination.fixed_deg" {
             running.declination = n.declination.clone();
-            let d = n.declination.fixed_deg.map(|d| (d, DeclinationSource::Fixed));
+            let d = n
+                .declination
+                .fixed_deg
+                .map(|d| (d, DeclinationSource::Fixed));
             let _ = commands.send(CoreCommand::SetDeclination(d));
             if let Ok(mut live) = shared.live.lock() {
                 live.declination = DeclinationStatus {

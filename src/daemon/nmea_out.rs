@@ -162,8 +162,8 @@ pub fn serial_capacity_check(n: &NmeaConfig) -> Result<(), String> {
 /// A minimal NMEA 0183 encoder for compassd's five sentences.
 mod encoder {
     use super::{NmeaSettings, SentenceKind};
-    use crate::daemon::config::HdgMode;
     use crate::core::Attitude;
+    use crate::daemon::config::HdgMode;
 
     /// XOR of the bytes between `$` and `*`.
     pub fn checksum(body: &str) -> u8 {
@@ -248,7 +248,10 @@ mod encoder {
             SentenceKind::Hdt => ",359.9,T".len(),
             SentenceKind::Hdm => ",359.9,M".len(),
             SentenceKind::Xdr => {
-                ",A,-90.0,D,".len() + cfg.xdr_pitch.len() + ",A,-180.0,D,".len() + cfg.xdr_roll.len()
+                ",A,-90.0,D,".len()
+                    + cfg.xdr_pitch.len()
+                    + ",A,-180.0,D,".len()
+                    + cfg.xdr_roll.len()
             }
             SentenceKind::Rot => ",-9999.9,A".len(),
         };
@@ -513,7 +516,11 @@ fn serial_loop(
                         stats.dropped.fetch_add(1, Ordering::Relaxed);
                     }
                     Err(e) => {
-                        tracing::warn!(path, "NMEA serial port failed: {}; reopening", io_message(&e));
+                        tracing::warn!(
+                            path,
+                            "NMEA serial port failed: {}; reopening",
+                            io_message(&e)
+                        );
                         stats.set_state("reopening");
                         stats.set_error(format!("write {path}: {}", io_message(&e)));
                         break;
@@ -595,7 +602,11 @@ mod tests {
         a.declination_deg = None;
         a.heading_deg = None;
         a.mheading_deg = 359.96;
-        let s = sentences(&a, &settings(), &[SentenceKind::Hdg, SentenceKind::Hdt, SentenceKind::Hdm]);
+        let s = sentences(
+            &a,
+            &settings(),
+            &[SentenceKind::Hdg, SentenceKind::Hdt, SentenceKind::Hdm],
+        );
         assert_eq!(s.len(), 2);
         assert!(s[0].starts_with("$HCHDG,0.0,,,,*"), "{}", s[0]);
         assert!(s[1].starts_with("$HCHDM,0.0,M*"), "{}", s[1]);
@@ -605,7 +616,13 @@ mod tests {
     fn no_heading_sentences_while_invalid() {
         let mut a = att();
         a.flags.heading_invalid = true;
-        let mut p = SentencePicker::new(&NmeaRates { hdm: 1.0, ..NmeaRates::default() }, 0.1);
+        let mut p = SentencePicker::new(
+            &NmeaRates {
+                hdm: 1.0,
+                ..NmeaRates::default()
+            },
+            0.1,
+        );
         assert_eq!(p.pick(&a), vec![SentenceKind::Xdr]);
         a.flags.heading_invalid = false;
         a.flags.tilt_stale = true;
@@ -630,7 +647,10 @@ mod tests {
         a.roll_deg = -180.0;
         a.rot_dpm = Some(-1e6);
         for mode in [HdgMode::Interop, HdgMode::Strict] {
-            let cfg = NmeaSettings { hdg_mode: mode, ..s.clone() };
+            let cfg = NmeaSettings {
+                hdg_mode: mode,
+                ..s.clone()
+            };
             for kind in SentenceKind::ALL {
                 let text = &sentences(&a, &cfg, &[kind])[0];
                 assert_eq!(text.len(), encoder::worst_case_bytes(kind, &cfg), "{text}");

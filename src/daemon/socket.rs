@@ -19,7 +19,7 @@ use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::unix::OwnedWriteHalf;
 use tokio::net::{UnixListener, UnixStream};
-use tokio::sync::{broadcast, watch, Semaphore};
+use tokio::sync::{broadcast, mpsc, watch, Semaphore};
 
 use crate::acquisition::Published;
 use crate::protocol::{Att, Reply, Request, Sim, Version};
@@ -133,7 +133,9 @@ impl Drop for SocketFile {
 /// Creates the listening socket: replaces a stale socket file left by a
 /// dead daemon, refuses a live one or a file that is not a socket, then
 /// applies the mode and group.
-pub fn bind(cfg: &SocketConfig) -> Result<(std::os::unix::net::UnixListener, SocketFile), DaemonError> {
+pub fn bind(
+    cfg: &SocketConfig,
+) -> Result<(std::os::unix::net::UnixListener, SocketFile), DaemonError> {
     let path = cfg.path.clone();
     let shown = path.display().to_string();
     let fail = |what: &str, e: &io::Error| DaemonError::Socket {
@@ -243,7 +245,7 @@ pub async fn serve(
         let shutdown = shutdown.clone();
         tokio::spawn(async move {
             ctx.shared.socket.clients.fetch_add(1, Ordering::Relaxed);
-            Connection::new(stream, &ctx).run(shutdown).await;
+            Connection::serve(stream, &ctx, shutdown).await;
             ctx.shared.socket.clients.fetch_sub(1, Ordering::Relaxed);
             drop(permit);
         });
@@ -255,13 +257,45 @@ struct Watch {
     decimator: Decimator,
 }
 
+/// Lines queued per client: a watcher that does not read loses reports
+/// beyond this (counted), and never holds up anyone else.
+pub const CLIENT_QUEUE_LINES: usize = 64;
+
 struct Connection<'a> {
     ctx: &'a Context,
     cred: Option<PeerCred>,
     rd: tokio::net::unix::OwnedReadHalf,
-    wr: OwnedWriteHalf,
+    /// The client's bounded queue, drained by its writer task.
+    out: mpsc::Sender<String>,
     pending: Vec<u8>,
     watch: Option<Watch>,
+}
+
+/// Writes a client's queued lines until the queue closes, the client goes
+/// away or the daemon stops.
+async fn writer(
+    mut wr: OwnedWriteHalf,
+    mut rx: mpsc::Receiver<String>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        let line = tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            l = rx.recv() => match l {
+                Some(l) => l,
+                None => break,
+            },
+        };
+        tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            r = wr.write_all(line.as_bytes()) => {
+                if r.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+    let _ = wr.shutdown().await;
 }
 
 enum Event {
@@ -270,9 +304,7 @@ enum Event {
     Report(Result<Arc<Published>, broadcast::error::RecvError>),
 }
 
-async fn next_report(
-    w: &mut Option<Watch>,
-) -> Result<Arc<Published>, broadcast::error::RecvError> {
+async fn next_report(w: &mut Option<Watch>) -> Result<Arc<Published>, broadcast::error::RecvError> {
     match w {
         Some(w) => w.rx.recv().await,
         None => std::future::pending().await,
@@ -280,17 +312,23 @@ async fn next_report(
 }
 
 impl<'a> Connection<'a> {
-    fn new(stream: UnixStream, ctx: &'a Context) -> Connection<'a> {
+    async fn serve(stream: UnixStream, ctx: &'a Context, shutdown: watch::Receiver<bool>) {
         let cred = stream.peer_cred().ok().map(PeerCred::from);
         let (rd, wr) = stream.into_split();
-        Connection {
+        let (out, rx) = mpsc::channel(CLIENT_QUEUE_LINES);
+        let writer = tokio::spawn(writer(wr, rx, shutdown.clone()));
+        let conn = Connection {
             ctx,
             cred,
             rd,
-            wr,
+            out,
             pending: Vec::new(),
             watch: None,
-        }
+        };
+        conn.run(shutdown).await;
+        // The queue is closed: let the writer flush the last lines (an
+        // ERROR before a close), but not for ever.
+        let _ = tokio::time::timeout(Duration::from_secs(1), writer).await;
     }
 
     async fn run(mut self, mut shutdown: watch::Receiver<bool>) {
@@ -312,7 +350,7 @@ impl<'a> Connection<'a> {
                 }
                 Event::Report(Ok(p)) => {
                     self.ctx.counters.received.fetch_add(1, Ordering::Relaxed);
-                    self.send_report(&p, &mut shutdown).await
+                    self.send_report(&p)
                 }
                 Event::Report(Err(broadcast::error::RecvError::Lagged(k))) => {
                     self.ctx.counters.dropped.fetch_add(k, Ordering::Relaxed);
@@ -341,15 +379,19 @@ impl<'a> Connection<'a> {
         self.watch = w;
     }
 
-    /// Writes a line; false when the client is gone or the daemon stops.
+    /// Queues a reply, waiting for room: a client that sends requests
+    /// without reading the replies only holds itself up. False when the
+    /// client is gone or the daemon stops.
     async fn write(&mut self, line: &str, shutdown: &mut watch::Receiver<bool>) -> bool {
         tokio::select! {
             _ = stopped(shutdown) => false,
-            r = self.wr.write_all(line.as_bytes()) => r.is_ok(),
+            r = self.out.send(line.to_string()) => r.is_ok(),
         }
     }
 
-    async fn send_report(&mut self, p: &Published, shutdown: &mut watch::Receiver<bool>) -> bool {
+    /// Queues a report without waiting: when the client's queue is full
+    /// the report is dropped and counted.
+    fn send_report(&mut self, p: &Published) -> bool {
         let Some(w) = self.watch.as_mut() else {
             return true;
         };
@@ -360,7 +402,14 @@ impl<'a> Connection<'a> {
         if let Some(t) = &p.truth {
             lines.push_str(&Reply::Sim(Sim::from_truth(p.att.seq, t, p.unix_s)).to_line());
         }
-        self.write(&lines, shutdown).await
+        match self.out.try_send(lines) {
+            Ok(()) => true,
+            Err(mpsc::error::TrySendError::Full(_)) => {
+                self.ctx.counters.dropped.fetch_add(1, Ordering::Relaxed);
+                true
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => false,
+        }
     }
 
     async fn handle_input(&mut self, shutdown: &mut watch::Receiver<bool>) -> bool {
@@ -461,15 +510,13 @@ impl<'a> Connection<'a> {
     async fn poll(&self) -> Reply {
         let mut latest = self.ctx.shared.latest.clone();
         // Right after start there may be no report yet: wait a little.
-        let current = match tokio::time::timeout(
-            Duration::from_secs(2),
-            latest.wait_for(|v| v.is_some()),
-        )
-        .await
-        {
-            Ok(Ok(v)) => v.clone(),
-            _ => None,
-        };
+        let current =
+            match tokio::time::timeout(Duration::from_secs(2), latest.wait_for(|v| v.is_some()))
+                .await
+            {
+                Ok(Ok(v)) => v.clone(),
+                _ => None,
+            };
         match current {
             Some(p) => Reply::Att(Att::from_published(&p)),
             None => Reply::error("no report yet: the sensors have produced nothing"),

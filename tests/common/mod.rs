@@ -1,0 +1,320 @@
+//! Helpers for the end-to-end tests: start the built `compassd` on a copy of
+//! `config/sim.toml` with a temporary socket and a free TCP port, speak the
+//! socket's JSON lines, and always kill the child (a Drop guard).
+
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+pub const COMPASSD: &str = env!("CARGO_BIN_EXE_compassd");
+pub const COMPASSCTL: &str = env!("CARGO_BIN_EXE_compassctl");
+pub const SIM_TOML: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml");
+
+/// A port that was free a moment ago (bound to 127.0.0.1:0, then released).
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0");
+    l.local_addr().expect("local addr").port()
+}
+
+/// A temporary directory with a copy of the sim config.
+pub struct Sandbox {
+    pub dir: tempfile::TempDir,
+    pub config: PathBuf,
+    pub socket: PathBuf,
+    pub port: u16,
+}
+
+impl Sandbox {
+    pub fn new() -> Sandbox {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = dir.path().join("sim.toml");
+        std::fs::copy(SIM_TOML, &config).expect("copy config/sim.toml");
+        let socket = dir.path().join("c.sock");
+        Sandbox {
+            dir,
+            config,
+            socket,
+            port: free_port(),
+        }
+    }
+
+    /// The `--set` arguments that point the daemon at this sandbox.
+    pub fn base_args(&self) -> Vec<String> {
+        vec![
+            "--config".into(),
+            self.config.display().to_string(),
+            "--set".into(),
+            format!("socket.path={}", self.socket.display()),
+            "--set".into(),
+            format!("nmea.tcp.listen=127.0.0.1:{}", self.port),
+            "--set".into(),
+            format!(
+                "daemon.state_dir={}",
+                self.dir.path().join("state").display()
+            ),
+        ]
+    }
+
+    /// Starts compassd with extra `--set` values and waits for its socket.
+    pub fn start(&self, sets: &[&str]) -> Daemon {
+        let mut args = self.base_args();
+        for s in sets {
+            args.push("--set".into());
+            args.push(s.to_string());
+        }
+        Daemon::spawn(&args, &self.socket, &self.dir.path().join("stderr.log"))
+    }
+
+    /// Runs compassd to completion with these arguments (after the base ones).
+    pub fn run(&self, extra: &[&str]) -> Outcome {
+        let mut args = self.base_args();
+        args.extend(extra.iter().map(|s| s.to_string()));
+        run(COMPASSD, &args, &[])
+    }
+}
+
+/// The result of a finished process.
+#[derive(Debug)]
+pub struct Outcome {
+    pub status: ExitStatus,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl Outcome {
+    pub fn code(&self) -> Option<i32> {
+        self.status.code()
+    }
+    /// Non-empty stderr lines.
+    pub fn err_lines(&self) -> Vec<&str> {
+        self.stderr
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .collect()
+    }
+}
+
+/// Runs a binary to completion (killed after 10 s).
+pub fn run(bin: &str, args: &[String], env: &[(&str, &str)]) -> Outcome {
+    let mut cmd = Command::new(bin);
+    cmd.args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .env_remove("RUST_LOG")
+        .env_remove("JOURNAL_STREAM")
+        .env_remove("COMPASSD_SOCKET");
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().expect("spawn");
+    let mut out = child.stdout.take().expect("stdout");
+    let mut err = child.stderr.take().expect("stderr");
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let status = wait_timeout(&mut child, Duration::from_secs(10)).unwrap_or_else(|| {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("{bin} {args:?} did not finish within 10 s");
+    });
+    Outcome {
+        status,
+        stdout: t_out.join().unwrap_or_default(),
+        stderr: t_err.join().unwrap_or_default(),
+    }
+}
+
+pub fn wait_timeout(child: &mut Child, limit: Duration) -> Option<ExitStatus> {
+    let start = Instant::now();
+    loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            return Some(s);
+        }
+        if start.elapsed() > limit {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A running compassd, killed when dropped.
+pub struct Daemon {
+    pub child: Child,
+    pub socket: PathBuf,
+    stderr_path: PathBuf,
+}
+
+impl Daemon {
+    pub fn spawn(args: &[String], socket: &Path, stderr_path: &Path) -> Daemon {
+        let stderr = std::fs::File::create(stderr_path).expect("stderr log");
+        let child = Command::new(COMPASSD)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .env_remove("RUST_LOG")
+            .env_remove("JOURNAL_STREAM")
+            .spawn()
+            .expect("spawn compassd");
+        let mut d = Daemon {
+            child,
+            socket: socket.to_path_buf(),
+            stderr_path: stderr_path.to_path_buf(),
+        };
+        let start = Instant::now();
+        loop {
+            if UnixStream::connect(socket).is_ok() {
+                break;
+            }
+            if let Ok(Some(s)) = d.child.try_wait() {
+                panic!("compassd exited early ({s}): {}", d.stderr());
+            }
+            if start.elapsed() > Duration::from_secs(5) {
+                panic!("compassd socket did not appear: {}", d.stderr());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        d
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
+    }
+
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        let rc = unsafe { libc::kill(self.pid(), sig) };
+        assert_eq!(rc, 0, "kill({}, {sig})", self.pid());
+    }
+
+    /// Sends SIGTERM and waits for the exit.
+    pub fn terminate(&mut self) -> ExitStatus {
+        self.signal(libc::SIGTERM);
+        wait_timeout(&mut self.child, Duration::from_secs(5))
+            .expect("compassd did not stop on SIGTERM")
+    }
+
+    pub fn client(&self) -> Client {
+        Client::connect(&self.socket)
+    }
+
+    /// Peak resident set size, kB (VmHWM).
+    pub fn peak_rss_kb(&self) -> u64 {
+        let s = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).unwrap_or_default();
+        s.lines()
+            .find_map(|l| l.strip_prefix("VmHWM:"))
+            .and_then(|v| v.split_whitespace().next().and_then(|n| n.parse().ok()))
+            .unwrap_or(0)
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+        if std::thread::panicking() {
+            eprintln!("--- compassd stderr ---\n{}", self.stderr());
+        }
+    }
+}
+
+/// A socket client speaking JSON lines, with a read timeout.
+pub struct Client {
+    pub reader: BufReader<UnixStream>,
+    pub writer: UnixStream,
+}
+
+impl Client {
+    pub fn connect(path: &Path) -> Client {
+        let s = UnixStream::connect(path).expect("connect to compassd");
+        s.set_read_timeout(Some(Duration::from_secs(5)))
+            .expect("timeout");
+        let writer = s.try_clone().expect("clone");
+        Client {
+            reader: BufReader::new(s),
+            writer,
+        }
+    }
+
+    pub fn send_raw(&mut self, line: &str) {
+        self.writer
+            .write_all(line.as_bytes())
+            .expect("write request");
+        self.writer.write_all(b"\n").expect("write newline");
+    }
+
+    pub fn send(&mut self, v: serde_json::Value) {
+        self.send_raw(&v.to_string());
+    }
+
+    /// The next line parsed as JSON; `None` at end of stream.
+    pub fn recv(&mut self) -> Option<serde_json::Value> {
+        let mut line = String::new();
+        match self.reader.read_line(&mut line) {
+            Ok(0) => None,
+            Ok(_) => Some(
+                serde_json::from_str(line.trim_end())
+                    .unwrap_or_else(|e| panic!("reply is not JSON ({e}): {line:?}")),
+            ),
+            Err(e) => panic!("reading a reply: {e}"),
+        }
+    }
+
+    pub fn request(&mut self, v: serde_json::Value) -> serde_json::Value {
+        self.send(v);
+        self.recv().expect("a reply")
+    }
+}
+
+/// Heading difference in (-180, 180].
+pub fn heading_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    if d > 180.0 {
+        d - 360.0
+    } else {
+        d
+    }
+}
+
+/// Checks an NMEA 0183 line (without CRLF): `$`, at most 80 characters
+/// before CRLF, and a checksum that is the XOR of the bytes between `$` and `*`.
+pub fn check_nmea(line: &str) -> Result<(), String> {
+    let body = line
+        .strip_prefix('$')
+        .ok_or_else(|| format!("no '$': {line:?}"))?;
+    if line.len() + 2 > 82 {
+        return Err(format!("longer than 82 characters: {line:?}"));
+    }
+    let (data, sum) = body
+        .rsplit_once('*')
+        .ok_or_else(|| format!("no '*': {line:?}"))?;
+    let want = data.bytes().fold(0u8, |a, b| a ^ b);
+    let got = u8::from_str_radix(sum, 16).map_err(|_| format!("bad checksum digits: {line:?}"))?;
+    if sum.len() != 2 || sum.to_ascii_uppercase() != sum {
+        return Err(format!(
+            "checksum is not two upper-case hex digits: {line:?}"
+        ));
+    }
+    if want != got {
+        return Err(format!("checksum {got:02X}, expected {want:02X}: {line:?}"));
+    }
+    Ok(())
+}

@@ -1,0 +1,300 @@
+//! compassctl end to end: get, watch, status against a running compassd,
+//! exit codes, and `replay` over synthetic and real recordings; `--record`
+//! writes a recording that replays to the same headings.
+
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::{heading_diff, run, Sandbox, COMPASSCTL};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/mag");
+
+fn ctl(args: &[&str], env: &[(&str, &str)]) -> common::Outcome {
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    run(COMPASSCTL, &args, env)
+}
+
+#[test]
+fn get_and_status_over_the_socket_and_exit_codes() {
+    let sb = Sandbox::new();
+    let d = sb.start(&["declination.fixed_deg=3"]);
+    let sock = d.socket.display().to_string();
+    let o = ctl(&["--socket", &sock, "get", "--json"], &[]);
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    let v: serde_json::Value = serde_json::from_str(o.stdout.trim()).unwrap();
+    assert_eq!(v["class"], "ATT");
+    assert_eq!(v["declination"], 3.0);
+    // COMPASSD_SOCKET is used when --socket is absent.
+    let o = ctl(&["get"], &[("COMPASSD_SOCKET", &sock)]);
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    assert!(
+        o.stdout.starts_with('#') && o.stdout.contains("heading "),
+        "{}",
+        o.stdout
+    );
+    let o = ctl(&["status"], &[("COMPASSD_SOCKET", &sock)]);
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    assert!(o.stdout.contains("sensors: sim at 10 Hz"), "{}", o.stdout);
+    assert!(
+        o.stdout.contains("declination: 3.00 deg (fixed)"),
+        "{}",
+        o.stdout
+    );
+    assert!(
+        o.stdout
+            .contains(&format!("socket {sock}: 1 of 64 clients")),
+        "{}",
+        o.stdout
+    );
+    let o = ctl(&["status", "--json"], &[("COMPASSD_SOCKET", &sock)]);
+    let v: serde_json::Value = serde_json::from_str(o.stdout.trim()).unwrap();
+    assert_eq!(v["class"], "STATUS");
+    // No daemon there: a reported error, exit 1.
+    let o = ctl(&["--socket", "/nonexistent/c.sock", "get"], &[]);
+    assert_eq!(o.code(), Some(1), "{o:?}");
+    assert!(
+        o.stderr.starts_with(
+            "compassctl: /nonexistent/c.sock: cannot connect: No such file or directory"
+        ),
+        "{}",
+        o.stderr
+    );
+    // Usage errors: exit 2.
+    assert_eq!(ctl(&["frobnicate"], &[]).code(), Some(2));
+    assert_eq!(ctl(&["get", "--bogus"], &[]).code(), Some(2));
+}
+
+#[test]
+fn watch_prints_reports_and_truth() {
+    let sb = Sandbox::new();
+    let d = sb.start(&[]);
+    let mut child = std::process::Command::new(COMPASSCTL)
+        .args([
+            "--socket",
+            &d.socket.display().to_string(),
+            "watch",
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let mut r = std::io::BufReader::new(out);
+    let mut classes = Vec::new();
+    for _ in 0..6 {
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut r, &mut line).unwrap();
+        let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+        classes.push(v["class"].as_str().unwrap().to_string());
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(classes, vec!["ATT", "SIM", "ATT", "SIM", "ATT", "SIM"]);
+}
+
+/// Level turn in a 50 uT field at dip 65, with a hard-iron offset.
+fn synthetic(path: &Path, offset: [f64; 3]) {
+    let (h, z) = (
+        50.0 * 65f64.to_radians().cos(),
+        50.0 * 65f64.to_radians().sin(),
+    );
+    let mut s = String::from("t,mx,my,mz,ax,ay,az\n");
+    for k in 0..12 {
+        let hd = (k as f64 * 30.0).to_radians();
+        s.push_str(&format!(
+            "{},{},{},{},0,0,-1\n",
+            k as f64 * 0.5,
+            h * hd.cos() + offset[0],
+            -h * hd.sin() + offset[1],
+            z + offset[2]
+        ));
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn replay_with_a_calibration_recovers_known_headings() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("turn.csv");
+    synthetic(&rec, [8.0, -5.0, 3.0]);
+    let cal = dir.path().join("cal.toml");
+    std::fs::write(
+        &cal,
+        "offset_ut = [8.0, -5.0, 3.0]\nmatrix = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n",
+    )
+    .unwrap();
+    let r = rec.display().to_string();
+    let o = ctl(
+        &[
+            "replay",
+            &r,
+            "--calibration",
+            &cal.display().to_string(),
+            "--json",
+        ],
+        &[],
+    );
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    let rows: Vec<serde_json::Value> = o
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len(), 12);
+    for (k, v) in rows.iter().enumerate() {
+        assert_eq!(v["class"], "ATT");
+        let m = v["mheading"].as_f64().unwrap();
+        assert!(
+            heading_diff(m, k as f64 * 30.0).abs() < 0.006,
+            "row {k}: {v}"
+        );
+        assert_eq!(v["field_ut"], 50.0);
+        assert_eq!(v["dip"], 65.0);
+        assert!(!v["flags"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|f| f == "uncalibrated"));
+    }
+    // Without the calibration the hard iron bends the headings.
+    let o = ctl(&["replay", &r, "--json"], &[]);
+    let worst = o
+        .stdout
+        .lines()
+        .enumerate()
+        .map(|(k, l)| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            heading_diff(v["mheading"].as_f64().unwrap(), k as f64 * 30.0).abs()
+        })
+        .fold(0.0, f64::max);
+    assert!(worst > 5.0, "hard iron had no effect: {worst}");
+    // A --config supplies declination and mounting.
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, "[declination]\nfixed_deg = 10.0\n").unwrap();
+    let o = ctl(
+        &[
+            "replay",
+            &r,
+            "--config",
+            &cfg.display().to_string(),
+            "--calibration",
+            &cal.display().to_string(),
+        ],
+        &[],
+    );
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    let first = o.stdout.lines().next().unwrap();
+    assert!(first.contains("heading 10.00T  mag 0.00M"), "{first}");
+    // Errors name the file and line; exit 1.
+    std::fs::write(&rec, "t,mx,my,mz\n0,1,2,3\n0.1,1,2\n").unwrap();
+    let o = ctl(&["replay", &r], &[]);
+    assert_eq!(o.code(), Some(1));
+    assert_eq!(
+        o.stderr.trim(),
+        format!("compassctl: {r}:3: expected 4 fields (t,mx,my,mz), found 3")
+    );
+}
+
+#[test]
+fn replay_of_a_real_level_turn_goes_twice_round_counter_clockwise() {
+    let file = Path::new(DATA).join("rotate-ccw-around-z-pointing-up-mag.csv");
+    if !file.exists() {
+        eprintln!("skipping: ../shared/data not found");
+        return;
+    }
+    // Hard iron of a level turn: the centre of the horizontal circle, from
+    // the extremes of x and y (gauss, 100 uT each).
+    let text = std::fs::read_to_string(&file).unwrap();
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    let mut rows = 0;
+    for l in text.lines().skip(1) {
+        let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+        for a in 0..3 {
+            lo[a] = lo[a].min(v[a + 1]);
+            hi[a] = hi[a].max(v[a + 1]);
+        }
+        rows += 1;
+    }
+    let centre_ut: Vec<f64> = (0..2).map(|a| 50.0 * (lo[a] + hi[a])).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let cal = dir.path().join("cal.json");
+    std::fs::write(
+        &cal,
+        format!(
+            "{{\"offset_ut\":[{},{},0],\"matrix\":[[1,0,0],[0,1,0],[0,0,1]]}}",
+            centre_ut[0], -centre_ut[1]
+        ),
+    )
+    .unwrap();
+    // The rig's frame is X forward, Y left, Z up; the calibration is in the
+    // body frame (forward, right, down), so the y offset changes sign.
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, "[core]\nmounting = \"x-forward,z-up\"\n").unwrap();
+    let o = ctl(
+        &[
+            "replay",
+            &file.display().to_string(),
+            "--config",
+            &cfg.display().to_string(),
+            "--calibration",
+            &cal.display().to_string(),
+            "--json",
+        ],
+        &[],
+    );
+    assert_eq!(o.code(), Some(0), "{}", o.stderr);
+    let headings: Vec<f64> = o
+        .stdout
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["mheading"].as_f64().unwrap()
+        })
+        .collect();
+    assert_eq!(headings.len(), rows);
+    let turned: f64 = headings.windows(2).map(|w| heading_diff(w[1], w[0])).sum();
+    // Two full counter-clockwise turns: heading decreases by 720 degrees.
+    assert!((turned + 720.0).abs() < 45.0, "turned {turned} degrees");
+}
+
+#[test]
+fn record_writes_a_recording_that_replays_to_the_same_headings() {
+    let sb = Sandbox::new();
+    let rec = sb.dir.path().join("rec.csv");
+    let mut args = sb.base_args();
+    args.extend(["--record".to_string(), rec.display().to_string()]);
+    let mut d = common::Daemon::spawn(&args, &sb.socket, &sb.dir.path().join("stderr.log"));
+    let mut c = d.client();
+    c.send(serde_json::json!({"cmd": "watch", "enable": true}));
+    let mut live = Vec::new();
+    while live.len() < 10 {
+        let v = c.recv().unwrap();
+        if v["class"] == "ATT" {
+            live.push(v);
+        }
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(d.terminate().code(), Some(0));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    assert!(text.starts_with("t,mx,my,mz,pitch,roll\n"), "{text}");
+    let o = ctl(&["replay", &rec.display().to_string(), "--json"], &[]);
+    assert_eq!(o.code(), Some(0), "{o:?}");
+    let replayed: Vec<serde_json::Value> = o
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(replayed.len() >= 10);
+    // Same seq numbering from 1: the recording holds every report.
+    for a in &live {
+        let seq = a["seq"].as_u64().unwrap() as usize;
+        let r = &replayed[seq - 1];
+        let e = heading_diff(
+            a["mheading"].as_f64().unwrap(),
+            r["mheading"].as_f64().unwrap(),
+        );
+        assert!(e.abs() < 0.011, "seq {seq}: live {a} replayed {r}");
+    }
+}

@@ -1,0 +1,215 @@
+//! NMEA 0183 output end to end with the built compassd: the TCP server
+//! (every checksum checked, HDT parsed with the `nmea` crate), HDT only with
+//! a known declination, the client cap, UDP datagrams and a serial port (a
+//! pseudo-terminal).
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use common::{check_nmea, Sandbox};
+
+/// Reads NMEA lines from a TCP server for `dur`.
+fn read_tcp(port: u16, dur: Duration) -> Vec<String> {
+    let s = TcpStream::connect(("127.0.0.1", port)).expect("connect to the NMEA port");
+    s.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let mut r = BufReader::new(s);
+    let mut out = Vec::new();
+    let start = Instant::now();
+    while start.elapsed() < dur {
+        let mut line = String::new();
+        match r.read_line(&mut line) {
+            Ok(0) => break,
+            Ok(_) => {
+                assert!(line.ends_with("\r\n"), "no CRLF: {line:?}");
+                out.push(line.trim_end().to_string());
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => continue,
+            Err(e) => panic!("{e}"),
+        }
+    }
+    out
+}
+
+fn field(line: &str, i: usize) -> &str {
+    let data = line.split('*').next().unwrap();
+    data.split(',').nth(i).unwrap_or("")
+}
+
+#[test]
+fn tcp_sentences_have_valid_checksums_and_hdt_parses() {
+    let sb = Sandbox::new();
+    let _d = sb.start(&[
+        "declination.fixed_deg=-12.5",
+        "nmea.rate_hz.hdg=10",
+        "nmea.rate_hz.hdt=10",
+        "nmea.rate_hz.hdm=2",
+        "nmea.rate_hz.xdr=2",
+        "nmea.rate_hz.rot=2",
+    ]);
+    let lines = read_tcp(sb.port, Duration::from_millis(1600));
+    assert!(lines.len() > 20, "{lines:?}");
+    for l in &lines {
+        check_nmea(l).unwrap();
+    }
+    let count = |t: &str| lines.iter().filter(|l| l.starts_with(t)).count();
+    assert!(count("$HCHDG,") >= 10, "{lines:?}");
+    assert!(count("$HCHDT,") >= 10, "{lines:?}");
+    assert!(count("$HCHDM,") >= 2, "{lines:?}");
+    assert!(count("$HCXDR,A,") >= 2, "{lines:?}");
+    assert!(count("$HCROT,") >= 2, "{lines:?}");
+    assert_eq!(
+        count("$HC"),
+        lines.len(),
+        "only HC sentences expected: {lines:?}"
+    );
+    // Each report's HDG comes before its HDT: true = magnetic - 12.5 (W).
+    let mut checked = 0;
+    for w in lines.windows(2) {
+        if !(w[0].starts_with("$HCHDG") && w[1].starts_with("$HCHDT")) {
+            continue;
+        }
+        assert_eq!(
+            field(&w[0], 2),
+            "",
+            "interop HDG has no deviation: {}",
+            w[0]
+        );
+        assert_eq!(field(&w[0], 4), "12.5");
+        assert_eq!(field(&w[0], 5), "W");
+        let magnetic: f64 = field(&w[0], 1).parse().unwrap();
+        let parsed = nmea::parse_str(&w[1]).unwrap_or_else(|e| panic!("{}: {e:?}", w[1]));
+        let nmea::ParseResult::HDT(hdt) = parsed else {
+            panic!("not HDT: {parsed:?}")
+        };
+        let t = f64::from(hdt.heading.expect("HDT heading"));
+        let e = common::heading_diff(t, magnetic - 12.5);
+        assert!(e.abs() < 0.11, "HDT {t} vs HDG {magnetic} - 12.5");
+        checked += 1;
+    }
+    assert!(checked >= 10, "{lines:?}");
+    for l in lines.iter().filter(|l| l.starts_with("$HCXDR")) {
+        assert_eq!(field(l, 4), "PTCH", "{l}");
+        assert_eq!(field(l, 8), "ROLL", "{l}");
+    }
+}
+
+#[test]
+fn no_hdt_and_no_variation_without_declination() {
+    let sb = Sandbox::new();
+    let _d = sb.start(&["nmea.rate_hz.hdt=10", "nmea.talker=HE"]);
+    let lines = read_tcp(sb.port, Duration::from_millis(1200));
+    assert!(
+        lines.iter().filter(|l| l.starts_with("$HEHDG")).count() >= 8,
+        "{lines:?}"
+    );
+    for l in &lines {
+        check_nmea(l).unwrap();
+        assert!(!l.contains("HDT"), "HDT without declination: {l}");
+        if l.starts_with("$HEHDG") {
+            assert_eq!(field(l, 4), "", "{l}");
+            assert_eq!(field(l, 5), "", "{l}");
+        }
+    }
+}
+
+#[test]
+fn tcp_clients_beyond_the_cap_are_closed() {
+    let sb = Sandbox::new();
+    let d = sb.start(&["nmea.tcp.max_clients=1"]);
+    let first = TcpStream::connect(("127.0.0.1", sb.port)).unwrap();
+    first
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    let mut r = BufReader::new(first);
+    let mut line = String::new();
+    r.read_line(&mut line).unwrap();
+    check_nmea(line.trim_end()).unwrap();
+    let mut second = TcpStream::connect(("127.0.0.1", sb.port)).unwrap();
+    second
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    let mut buf = Vec::new();
+    let n = second.read_to_end(&mut buf).unwrap_or(0);
+    assert_eq!(n, 0, "the second client got data");
+    let s = d.client().request(serde_json::json!({"cmd": "status"}));
+    let tcp = &s["outputs"]["nmea"][0];
+    assert_eq!(tcp["clients"], 1, "{s}");
+}
+
+#[test]
+fn udp_target_gets_one_sentence_per_datagram() {
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let target = rx.local_addr().unwrap();
+    let sb = Sandbox::new();
+    let _d = sb.start(&[&format!("nmea.udp.target={target}"), "nmea.tcp.listen="]);
+    let mut buf = [0u8; 256];
+    for _ in 0..12 {
+        let n = rx.recv(&mut buf).expect("a datagram");
+        let s = std::str::from_utf8(&buf[..n]).unwrap();
+        assert!(s.ends_with("\r\n"), "{s:?}");
+        assert_eq!(s.matches('$').count(), 1, "{s:?}");
+        check_nmea(s.trim_end()).unwrap();
+    }
+}
+
+/// A pseudo-terminal pair: (master fd, slave path).
+fn openpty() -> (std::fs::File, String) {
+    use std::os::fd::FromRawFd;
+    let mut master = 0;
+    let mut slave = 0;
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: openpty writes the two fds and the name into our buffers.
+    let rc = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            name.as_mut_ptr(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(rc, 0, "openpty");
+    // SAFETY: name is NUL-terminated by openpty.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    // Keep the slave open here too, so the master never sees a hang-up
+    // while the daemon reopens it; closing our copy would be fine as well.
+    std::mem::forget(unsafe { std::fs::File::from_raw_fd(slave) });
+    // SAFETY: master is a fresh fd we own.
+    (unsafe { std::fs::File::from_raw_fd(master) }, path)
+}
+
+#[test]
+fn serial_port_gets_valid_sentences() {
+    let (master, slave) = openpty();
+    let sb = Sandbox::new();
+    let d = sb.start(&[&format!("nmea.serial.path={slave}"), "nmea.tcp.listen="]);
+    let mut r = BufReader::new(master);
+    let mut seen = 0;
+    let start = Instant::now();
+    while seen < 12 {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "only {seen} lines"
+        );
+        let mut line = String::new();
+        r.read_line(&mut line).unwrap();
+        let l = line.trim_end_matches(['\r', '\n']);
+        if l.is_empty() {
+            continue;
+        }
+        check_nmea(l).unwrap();
+        seen += 1;
+    }
+    let s = d.client().request(serde_json::json!({"cmd": "status"}));
+    let serial = &s["outputs"]["nmea"][0];
+    assert_eq!(serial["kind"], "serial");
+    assert_eq!(serial["address"], slave.as_str());
+    assert!(serial["sent"].as_u64().unwrap() >= 12, "{s}");
+}
