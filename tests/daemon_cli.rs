@@ -43,8 +43,8 @@ fn get_and_status_over_the_socket_and_exit_codes() {
         o.stdout
     );
     assert!(
-        o.stdout
-            .contains(&format!("socket {sock}: 1 of 64 clients")),
+        o.stdout.contains(&format!("socket {sock}: "))
+            && o.stdout.contains(" of 64 clients, 0 watching"),
         "{}",
         o.stdout
     );

@@ -231,6 +231,18 @@ fn serial_rates_beyond_the_baud_rate_are_refused_with_the_arithmetic() {
 }
 
 #[test]
+fn an_unwritable_recording_is_one_clear_line() {
+    let sb = Sandbox::new();
+    let o = sb.run(&["--record", "/nonexistent/rec.csv"]);
+    assert_eq!(o.code(), Some(1), "{o:?}");
+    assert_eq!(
+        o.err_lines(),
+        vec!["compassd: --record /nonexistent/rec.csv: cannot create: No such file or directory"]
+    );
+    assert!(!sb.socket.exists());
+}
+
+#[test]
 fn usage_errors_exit_2() {
     let o = run(COMPASSD, &["--no-such-option".into()], &[]);
     assert_eq!(o.code(), Some(2), "{o:?}");

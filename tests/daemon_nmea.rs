@@ -157,32 +157,28 @@ fn udp_target_gets_one_sentence_per_datagram() {
     }
 }
 
-/// A pseudo-terminal pair: (master fd, slave path).
+/// A pseudo-terminal: the master side, and the path of the slave side for
+/// the daemon to open. The master is close-on-exec from the start, so that
+/// daemons started by other tests do not inherit it.
 fn openpty() -> (std::fs::File, String) {
     use std::os::fd::FromRawFd;
-    let mut master = 0;
-    let mut slave = 0;
-    let mut name = [0 as libc::c_char; 128];
-    // SAFETY: openpty writes the two fds and the name into our buffers.
-    let rc = unsafe {
-        libc::openpty(
-            &mut master,
-            &mut slave,
-            name.as_mut_ptr(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(rc, 0, "openpty");
-    // SAFETY: name is NUL-terminated by openpty.
-    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
-    // Keep the slave open here too, so the master never sees a hang-up
-    // while the daemon reopens it; closing our copy would be fine as well.
-    std::mem::forget(unsafe { std::fs::File::from_raw_fd(slave) });
-    // SAFETY: master is a fresh fd we own.
-    (unsafe { std::fs::File::from_raw_fd(master) }, path)
+    // SAFETY: plain libc calls on a fresh fd; ptsname_r writes into `name`.
+    unsafe {
+        let fd = libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY | libc::O_CLOEXEC);
+        assert!(fd >= 0, "posix_openpt");
+        assert_eq!(libc::grantpt(fd), 0, "grantpt");
+        assert_eq!(libc::unlockpt(fd), 0, "unlockpt");
+        let mut name = [0 as libc::c_char; 128];
+        assert_eq!(
+            libc::ptsname_r(fd, name.as_mut_ptr(), name.len()),
+            0,
+            "ptsname_r"
+        );
+        let path = std::ffi::CStr::from_ptr(name.as_ptr())
+            .to_string_lossy()
+            .into_owned();
+        (std::fs::File::from_raw_fd(fd), path)
+    }
 }
 
 #[test]
@@ -212,4 +208,34 @@ fn serial_port_gets_valid_sentences() {
     assert_eq!(serial["kind"], "serial");
     assert_eq!(serial["address"], slave.as_str());
     assert!(serial["sent"].as_u64().unwrap() >= 12, "{s}");
+}
+
+#[test]
+fn a_serial_port_that_goes_away_is_reopened_and_the_daemon_keeps_running() {
+    let (master, slave) = openpty();
+    let sb = Sandbox::new();
+    let d = sb.start(&[&format!("nmea.serial.path={slave}"), "nmea.tcp.listen="]);
+    let mut r = BufReader::new(master);
+    let mut line = String::new();
+    r.read_line(&mut line).unwrap();
+    // Hang up: close the master side.
+    drop(r);
+    let deadline = Instant::now() + Duration::from_secs(4);
+    loop {
+        let s = d.client().request(serde_json::json!({"cmd": "status"}));
+        let serial = &s["outputs"]["nmea"][0];
+        if serial["reopen_attempts"].as_u64().unwrap_or(0) >= 1 {
+            assert_eq!(serial["state"], "reopening", "{s}");
+            assert!(
+                serial["last_error"].as_str().unwrap().contains(&slave),
+                "{s}"
+            );
+            break;
+        }
+        assert!(Instant::now() < deadline, "no reopen attempt: {s}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Everything else carries on.
+    let a = d.client().request(serde_json::json!({"cmd": "poll"}));
+    assert_eq!(a["class"], "ATT");
 }

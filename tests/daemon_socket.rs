@@ -167,8 +167,16 @@ fn version_status_and_bad_requests_keep_the_connection() {
     );
     let e = c.request(json!({"nocmd": 1}));
     assert_eq!(e["message"], "missing \"cmd\"");
-    // Still usable.
-    let s = c.request(json!({"cmd": "status"}));
+    // Still usable. (The start-up probe's connection may be counted for a
+    // moment: ask until it is gone.)
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let s = loop {
+        let s = c.request(json!({"cmd": "status"}));
+        if s["outputs"]["socket"]["clients"] == 1 || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
     assert_eq!(s["class"], "STATUS", "{s}");
     assert_eq!(s["release"], env!("CARGO_PKG_VERSION"));
     assert_eq!(s["sensors"]["backend"], "sim");
@@ -331,9 +339,14 @@ fn a_10_mb_request_line_is_refused_and_others_are_unaffected() {
 fn clients_beyond_the_cap_get_an_error_and_are_closed() {
     let sb = Sandbox::new();
     let d = sb.start(&["socket.max_clients=3"]);
-    let mut held: Vec<Client> = (0..3).map(|_| d.client()).collect();
-    for c in held.iter_mut() {
-        assert_eq!(c.request(json!({"cmd": "version"}))["class"], "VERSION");
+    // Earlier connections (the start-up probe) may hold a place for a
+    // moment: take the three places as they come free.
+    let mut refused = 0;
+    let mut held = Vec::new();
+    for _ in 0..3 {
+        let (c, r) = Client::accepted(&d.socket);
+        held.push(c);
+        refused += r;
     }
     let mut extra = d.client();
     let e = extra.recv().expect("an ERROR before the close");
@@ -342,22 +355,18 @@ fn clients_beyond_the_cap_get_an_error_and_are_closed() {
         json!({"class": "ERROR", "message": "too many clients (3)"})
     );
     assert!(extra.recv().is_none(), "not closed");
-    // Closing one makes room.
-    drop(held.pop());
-    let deadline = Instant::now() + Duration::from_secs(2);
-    loop {
-        let mut c = d.client();
-        let v = c.request(json!({"cmd": "status"}));
-        if v["class"] == "STATUS" {
-            assert_eq!(v["outputs"]["socket"]["refused"], 1);
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no room after a client left: {v}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
+    refused += 1;
+    // The held clients still work.
+    for c in held.iter_mut() {
+        assert_eq!(c.request(json!({"cmd": "poll"}))["class"], "ATT");
     }
+    // Closing one makes room (once the daemon has seen it go).
+    drop(held.pop());
+    let (mut c, r) = Client::accepted(&d.socket);
+    refused += r;
+    let s = c.request(json!({"cmd": "status"}));
+    assert_eq!(s["outputs"]["socket"]["refused"], refused, "{s}");
+    assert_eq!(s["outputs"]["socket"]["clients"], 3, "{s}");
 }
 
 #[test]

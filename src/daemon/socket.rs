@@ -314,6 +314,9 @@ async fn next_report(w: &mut Option<Watch>) -> Result<Arc<Published>, broadcast:
 impl<'a> Connection<'a> {
     async fn serve(stream: UnixStream, ctx: &'a Context, shutdown: watch::Receiver<bool>) {
         let cred = stream.peer_cred().ok().map(PeerCred::from);
+        if let Some(c) = cred {
+            tracing::debug!(uid = c.uid, gid = c.gid, pid = ?c.pid, "socket client connected");
+        }
         let (rd, wr) = stream.into_split();
         let (out, rx) = mpsc::channel(CLIENT_QUEUE_LINES);
         let writer = tokio::spawn(writer(wr, rx, shutdown.clone()));

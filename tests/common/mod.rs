@@ -244,13 +244,54 @@ pub struct Client {
 
 impl Client {
     pub fn connect(path: &Path) -> Client {
-        let s = UnixStream::connect(path).expect("connect to compassd");
+        Client::from_stream(UnixStream::connect(path).expect("connect to compassd"))
+    }
+
+    pub fn from_stream(s: UnixStream) -> Client {
         s.set_read_timeout(Some(Duration::from_secs(5)))
             .expect("timeout");
         let writer = s.try_clone().expect("clone");
         Client {
             reader: BufReader::new(s),
             writer,
+        }
+    }
+
+    /// A client the daemon has accepted (it answered `version`), retrying
+    /// while it is at its client cap; also returns how often it refused.
+    pub fn accepted(path: &Path) -> (Client, u64) {
+        let start = Instant::now();
+        let mut refused = 0;
+        loop {
+            let s = UnixStream::connect(path).expect("connect to compassd");
+            s.set_read_timeout(Some(Duration::from_secs(5)))
+                .expect("timeout");
+            let mut w = s.try_clone().expect("clone");
+            // A refused client may find its end closed before it writes.
+            let _ = w.write_all(b"{\"cmd\":\"version\"}\n");
+            let mut r = BufReader::new(s);
+            let mut line = String::new();
+            let _ = r.read_line(&mut line);
+            let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap_or_default();
+            if v["class"] == "VERSION" {
+                return (
+                    Client {
+                        reader: r,
+                        writer: w,
+                    },
+                    refused,
+                );
+            }
+            assert!(
+                v["message"]
+                    .as_str()
+                    .unwrap_or("")
+                    .starts_with("too many clients"),
+                "{line:?}"
+            );
+            refused += 1;
+            assert!(start.elapsed() < Duration::from_secs(2), "never accepted");
+            std::thread::sleep(Duration::from_millis(20));
         }
     }
 
