@@ -1,0 +1,430 @@
+//! Tilt front ends: a serial tilt bridge (Jewell or generic) read without
+//! blocking on the acquisition thread, and an accelerometer with its gravity
+//! check.
+//!
+//! Owns the serial port's life: opening, polling (Jewell polled mode writes
+//! the poll command each cycle), reading what is there with a zero timeout,
+//! closing it when it errors or hangs up, and reopening it with exponential
+//! backoff (200 ms doubling to 5 s) on the source's own time. Must never read
+//! a clock (the backoff decides on `now_s`), never wait for bytes, and never
+//! hand on a reading that is out of range or not gravity alone: those are
+//! counted in the device's health and skipped, so the tilt simply stops and
+//! the core flags it stale.
+
+use std::io::{ErrorKind, Read, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use embedded_hal::i2c::I2c;
+use serialport::TTYPort;
+
+use super::config::{GenericTiltConfig, JewellConfig, JewellMode};
+use super::source::{state, Health, TiltFrontEnd};
+use crate::acquisition::DeviceStatus;
+use crate::core::TiltSample;
+use crate::drivers::adxl345::{gravity_check, Adxl345};
+use crate::drivers::mpu6050::Mpu6050;
+use crate::drivers::tiltbridge::{jewell_poll_command, Protocol, TiltDecoder, TiltReading};
+use crate::drivers::tiltcal::InclinometerCal;
+
+/// First reopen delay, seconds.
+pub const BACKOFF_INITIAL_S: f64 = 0.2;
+/// Longest reopen delay, seconds.
+pub const BACKOFF_MAX_S: f64 = 5.0;
+/// Bytes read from a port in one cycle at most; the rest waits for the next
+/// cycle, so a flooding bridge cannot hold up the magnetometer.
+pub const MAX_BYTES_PER_CYCLE: usize = 16 * 1024;
+
+/// Exponential backoff on the source's time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Backoff {
+    delay_s: f64,
+    next_s: f64,
+}
+
+impl Default for Backoff {
+    fn default() -> Self {
+        Backoff {
+            delay_s: BACKOFF_INITIAL_S,
+            next_s: f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Backoff {
+    /// Whether an attempt is due at `now_s`.
+    pub fn due(&self, now_s: f64) -> bool {
+        now_s >= self.next_s
+    }
+
+    /// A failure (or a loss) at `now_s`: the next attempt waits the current
+    /// delay, which then doubles up to 5 s.
+    pub fn failed(&mut self, now_s: f64) {
+        self.next_s = now_s + self.delay_s;
+        self.delay_s = (self.delay_s * 2.0).min(BACKOFF_MAX_S);
+    }
+
+    /// A success: the next loss waits the initial delay again.
+    pub fn succeeded(&mut self) {
+        self.delay_s = BACKOFF_INITIAL_S;
+        self.next_s = f64::NEG_INFINITY;
+    }
+
+    /// When the next attempt is due, seconds (source time).
+    pub fn next_attempt_s(&self) -> f64 {
+        self.next_s
+    }
+}
+
+enum Conversion {
+    /// Angles from the sensor: range check and axis map only.
+    Angles(InclinometerCal),
+    /// Counts from a home-made bridge.
+    Counts(InclinometerCal),
+}
+
+/// A serial tilt bridge.
+pub struct SerialTilt {
+    path: PathBuf,
+    baud: u32,
+    port: Option<TTYPort>,
+    opened_before: bool,
+    decoder: TiltDecoder,
+    dropped_seen: u64,
+    conversion: Conversion,
+    poll_command: Option<Vec<u8>>,
+    backoff: Backoff,
+    health: Health,
+    out_of_range: u64,
+}
+
+impl SerialTilt {
+    /// A Jewell Tuff Tilt Digital; the port is opened on the first cycle.
+    pub fn jewell(cfg: &JewellConfig) -> Self {
+        let poll_command = match cfg.mode {
+            JewellMode::Polled => jewell_poll_command(cfg.target_id, cfg.source_id),
+            JewellMode::FreeRunning => None,
+        };
+        SerialTilt::new(
+            &cfg.serial,
+            cfg.baud,
+            TiltDecoder::new(Protocol::Jewell, cfg.max_line_bytes),
+            Conversion::Angles(cfg.as_calibration()),
+            poll_command,
+            format!(
+                "jewell {} {} baud {}",
+                cfg.serial.display(),
+                cfg.baud,
+                match cfg.mode {
+                    JewellMode::Polled => "polled",
+                    JewellMode::FreeRunning => "free-running",
+                }
+            ),
+        )
+    }
+
+    /// A home-made bridge sending counts; the port is opened on the first
+    /// cycle.
+    pub fn generic(cfg: &GenericTiltConfig) -> Self {
+        SerialTilt::new(
+            &cfg.serial,
+            cfg.baud,
+            TiltDecoder::new(Protocol::Generic(cfg.line.clone()), cfg.max_line_bytes),
+            Conversion::Counts(cfg.calibration.clone()),
+            None,
+            format!("generic bridge {} {} baud", cfg.serial.display(), cfg.baud),
+        )
+    }
+
+    fn new(
+        path: &Path,
+        baud: u32,
+        decoder: TiltDecoder,
+        conversion: Conversion,
+        poll_command: Option<Vec<u8>>,
+        device: String,
+    ) -> Self {
+        let mut health = Health::new("tilt", device);
+        health.set_state(state::MISSING);
+        SerialTilt {
+            path: path.to_path_buf(),
+            baud,
+            port: None,
+            opened_before: false,
+            decoder,
+            dropped_seen: 0,
+            conversion,
+            poll_command,
+            backoff: Backoff::default(),
+            health,
+            out_of_range: 0,
+        }
+    }
+
+    /// Whether the port is open.
+    pub fn is_open(&self) -> bool {
+        self.port.is_some()
+    }
+
+    /// The decoder's counters (lines, readings, drops by reason).
+    pub fn line_counters(&self) -> crate::drivers::tiltbridge::Counters {
+        self.decoder.counters()
+    }
+
+    /// Readings refused as outside the sensor's range or calibration.
+    pub fn out_of_range(&self) -> u64 {
+        self.out_of_range
+    }
+
+    /// The reopen schedule.
+    pub fn backoff(&self) -> Backoff {
+        self.backoff
+    }
+
+    fn try_open(&mut self, now_s: f64) {
+        if self.opened_before {
+            self.health.reopen_attempt();
+        }
+        let opened = serialport::new(self.path.to_string_lossy(), self.baud)
+            .timeout(Duration::ZERO)
+            .open_native();
+        match opened {
+            Ok(port) => {
+                self.port = Some(port);
+                self.opened_before = true;
+                self.decoder.clear();
+                self.backoff.succeeded();
+                self.health.set_state(state::OK);
+            }
+            Err(e) => {
+                self.opened_before = true;
+                self.backoff.failed(now_s);
+                let missing = !self.path.exists();
+                self.health.fail(
+                    if missing {
+                        state::MISSING
+                    } else {
+                        state::ERROR
+                    },
+                    format!(
+                        "{}: cannot open: {}; next attempt at t = {:.1} s",
+                        self.path.display(),
+                        if missing {
+                            "no such device".to_string()
+                        } else {
+                            e.to_string()
+                        },
+                        self.backoff.next_attempt_s()
+                    ),
+                );
+            }
+        }
+    }
+
+    fn lost(&mut self, now_s: f64, what: &str, e: &dyn std::fmt::Display) {
+        self.port = None;
+        self.decoder.clear();
+        self.backoff.failed(now_s);
+        self.health.fail(
+            state::ERROR,
+            format!(
+                "{}: {what}: {e}; port closed, reopening at t = {:.1} s",
+                self.path.display(),
+                self.backoff.next_attempt_s()
+            ),
+        );
+    }
+
+    fn convert(&mut self, r: &TiltReading) -> Option<TiltSample> {
+        let angles = match (&self.conversion, r) {
+            (Conversion::Angles(cal), TiltReading::Angles(j)) => {
+                cal.from_sensor_angles(j.x_deg, j.y_deg)
+            }
+            (Conversion::Counts(cal), TiltReading::Counts(c)) => {
+                cal.angles(c.x_counts, c.y_counts)
+            }
+            // The decoder's protocol and the conversion are built together.
+            _ => return None,
+        };
+        match angles {
+            Ok(a) => Some(a.into()),
+            Err(e) => {
+                self.out_of_range += 1;
+                self.health
+                    .dropped(1, format!("{}: {e}: reading skipped", self.path.display()));
+                None
+            }
+        }
+    }
+}
+
+impl TiltFrontEnd for SerialTilt {
+    fn poll(&mut self, now_s: f64) -> Option<TiltSample> {
+        if self.port.is_none() {
+            if !self.backoff.due(now_s) {
+                return None;
+            }
+            self.try_open(now_s);
+        }
+        let port = self.port.as_mut()?;
+        if let Some(cmd) = &self.poll_command {
+            if let Err(e) = port.write_all(cmd) {
+                if e.kind() != ErrorKind::TimedOut && e.kind() != ErrorKind::WouldBlock {
+                    self.lost(now_s, "write of the poll command failed", &e);
+                    return None;
+                }
+            }
+        }
+        let mut buf = [0u8; 1024];
+        let mut total = 0;
+        let mut readings = Vec::new();
+        let mut failure = None;
+        while total < MAX_BYTES_PER_CYCLE {
+            match port.read(&mut buf) {
+                Ok(0) => {
+                    failure = Some(("hang-up", "end of file".to_string()));
+                    break;
+                }
+                Ok(n) => {
+                    total += n;
+                    readings.extend(self.decoder.push(&buf[..n]));
+                }
+                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => {
+                    break
+                }
+                Err(e) if e.kind() == ErrorKind::Interrupted => break,
+                Err(e) => {
+                    let what = if e.kind() == ErrorKind::BrokenPipe {
+                        "hang-up"
+                    } else {
+                        "read failed"
+                    };
+                    failure = Some((what, e.to_string()));
+                    break;
+                }
+            }
+        }
+        let c = self.decoder.counters();
+        let dropped = c.too_long + c.not_utf8 + c.bad_checksum + c.garbage;
+        if dropped > self.dropped_seen {
+            let why = self
+                .decoder
+                .last_error()
+                .map(|e| e.to_string())
+                .unwrap_or_else(|| "line too long or not UTF-8".to_string());
+            self.health.dropped(
+                dropped - self.dropped_seen,
+                format!("{}: line dropped: {why}", self.path.display()),
+            );
+            self.dropped_seen = dropped;
+        }
+        let mut latest = None;
+        for r in &readings {
+            if let Some(s) = self.convert(r) {
+                latest = Some(s);
+            }
+        }
+        if latest.is_some() {
+            self.health.good(now_s);
+        }
+        if let Some((what, e)) = failure {
+            self.lost(now_s, what, &e);
+        }
+        latest
+    }
+
+    fn devices(&self) -> Vec<DeviceStatus> {
+        vec![self.health.status().clone()]
+    }
+}
+
+/// An accelerometer as the tilt front end sees it.
+pub trait AccelPart: Send {
+    /// Identify and configure the part.
+    fn init(&mut self) -> Result<(), String>;
+    /// The latest specific force, g, in the part's frame.
+    fn read_g(&mut self) -> Result<[f64; 3], String>;
+}
+
+impl<I2C: I2c + Send> AccelPart for Adxl345<I2C> {
+    fn init(&mut self) -> Result<(), String> {
+        Adxl345::init(self).map_err(|e| e.to_string())
+    }
+    fn read_g(&mut self) -> Result<[f64; 3], String> {
+        Adxl345::read_g(self).map_err(|e| e.to_string())
+    }
+}
+
+impl<I2C: I2c + Send> AccelPart for Mpu6050<I2C> {
+    fn init(&mut self) -> Result<(), String> {
+        Mpu6050::init(self).map_err(|e| e.to_string())
+    }
+    fn read_g(&mut self) -> Result<[f64; 3], String> {
+        Mpu6050::read_g(self).map_err(|e| e.to_string())
+    }
+}
+
+/// An accelerometer tilt source: a reading passes only if |g| is within the
+/// tolerance of 1 g; a bus failure stops tilt and re-initialises the part on
+/// the next cycle.
+pub struct AccelTilt<P> {
+    part: P,
+    tolerance_g: f64,
+    health: Health,
+    needs_init: bool,
+    not_gravity: u64,
+}
+
+impl<P: AccelPart> AccelTilt<P> {
+    /// Initialise `part`; the error names `device`.
+    pub fn new(mut part: P, tolerance_g: f64, device: impl Into<String>) -> Result<Self, String> {
+        let device = device.into();
+        part.init().map_err(|e| format!("{device}: {e}"))?;
+        Ok(AccelTilt {
+            part,
+            tolerance_g,
+            health: Health::new("tilt", device),
+            needs_init: false,
+            not_gravity: 0,
+        })
+    }
+
+    /// Readings skipped because |g| was not near 1 g.
+    pub fn not_gravity(&self) -> u64 {
+        self.not_gravity
+    }
+}
+
+impl<P: AccelPart> TiltFrontEnd for AccelTilt<P> {
+    fn poll(&mut self, now_s: f64) -> Option<TiltSample> {
+        if self.needs_init {
+            if let Err(e) = self.part.init() {
+                self.health.fail(state::ERROR, e);
+                return None;
+            }
+            self.needs_init = false;
+        }
+        match self.part.read_g() {
+            Ok(g) => match gravity_check(g, self.tolerance_g) {
+                Ok(()) => {
+                    self.health.good(now_s);
+                    Some(TiltSample::Accel(g))
+                }
+                Err(e) => {
+                    self.not_gravity += 1;
+                    self.health.dropped(1, format!("{e}: reading skipped"));
+                    None
+                }
+            },
+            Err(e) => {
+                self.needs_init = true;
+                self.health.fail(state::ERROR, e);
+                None
+            }
+        }
+    }
+
+    fn devices(&self) -> Vec<DeviceStatus> {
+        vec![self.health.status().clone()]
+    }
+}
