@@ -15,8 +15,7 @@ fn example(name: &str) -> (HardwareConfig, f64) {
     let sensors = doc["sensors"].as_table().unwrap();
     assert_eq!(sensors["backend"].as_str(), Some("hardware"), "{name}");
     let rate_hz = sensors["rate_hz"].as_float().unwrap();
-    let cfg = HardwareConfig::from_sensors_table(sensors)
-        .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let cfg = HardwareConfig::from_sensors_table(sensors).unwrap_or_else(|e| panic!("{name}: {e}"));
     (cfg, rate_hz)
 }
 
@@ -46,7 +45,11 @@ fn ads1115_tufftilt_example_parses_and_only_lacks_devices() {
     for s in cfg.sensitivity_per_ut() {
         assert!((s - 0.005).abs() < 1e-15, "{s}");
     }
-    assert!(cfg.problems(rate_hz).is_empty(), "{:?}", cfg.problems(rate_hz));
+    assert!(
+        cfg.problems(rate_hz).is_empty(),
+        "{:?}",
+        cfg.problems(rate_hz)
+    );
     assert_eq!(
         check(&cfg, rate_hz),
         missing_lines(&[
@@ -76,11 +79,15 @@ fn mcp3208_generic_example_parses_and_only_lacks_devices() {
     };
     // The documented line parses and calibrates: 33234 counts is level on X,
     // 31020 on Y's table.
-    let r = compassd::drivers::tiltbridge::parse_generic("$TILT,33234,31020,21.5*34", &g.line)
-        .unwrap();
+    let r =
+        compassd::drivers::tiltbridge::parse_generic("$TILT,33234,31020,21.5*34", &g.line).unwrap();
     let a = g.calibration.angles(r.x_counts, r.y_counts).unwrap();
     assert!(a.forward_deg.abs() < 1e-12 && a.side_deg.abs() < 1e-12);
-    assert!(cfg.problems(rate_hz).is_empty(), "{:?}", cfg.problems(rate_hz));
+    assert!(
+        cfg.problems(rate_hz).is_empty(),
+        "{:?}",
+        cfg.problems(rate_hz)
+    );
     assert_eq!(
         check(&cfg, rate_hz),
         missing_lines(&[
@@ -95,7 +102,11 @@ fn mcp3208_generic_example_parses_and_only_lacks_devices() {
 fn mmc5983ma_adxl345_example_reports_the_shared_bus_once() {
     let (cfg, rate_hz) = example("mmc5983ma-adxl345.toml");
     assert_eq!(cfg.sensitivity_per_ut(), [163.84; 3]);
-    assert!(cfg.problems(rate_hz).is_empty(), "{:?}", cfg.problems(rate_hz));
+    assert!(
+        cfg.problems(rate_hz).is_empty(),
+        "{:?}",
+        cfg.problems(rate_hz)
+    );
     assert_eq!(
         check(&cfg, rate_hz),
         missing_lines(&[("sensors.mag.i2c, sensors.tilt.i2c", "/dev/i2c-1")])
@@ -109,7 +120,10 @@ fn unknown_keys_are_errors_at_every_level() {
         ("[mag]\nchip = \"hmc1022-ads1115\"\ngain = 3\n", "gain"),
         ("[strap]\nkind = \"capacitor\"\npin = 3\n", "pin"),
         ("[tilt]\nkind = \"jewell\"\nport = \"/dev/ttyS0\"\n", "port"),
-        ("[tilt.map]\nforward = \"x\"\n[tilt]\nkind = \"jewell\"\nswap = true\n", "swap"),
+        (
+            "[tilt.map]\nforward = \"x\"\n[tilt]\nkind = \"jewell\"\nswap = true\n",
+            "swap",
+        ),
         ("[gps]\npath = \"/dev/ttyS0\"\n", "gps"),
     ] {
         let e = parse(text).unwrap_err();

@@ -965,7 +965,12 @@ fn check_tolerance(tolerance_g: f64, problems: &mut Vec<String>) {
 
 fn check_bridge(b: &BridgeConfig, problems: &mut Vec<String>) {
     let positive = |v: f64| v.is_finite() && v > 0.0;
-    if !b.sensitivity_mv_per_v_per_gauss.values().into_iter().all(positive) {
+    if !b
+        .sensitivity_mv_per_v_per_gauss
+        .values()
+        .into_iter()
+        .all(positive)
+    {
         problems.push(format!(
             "sensors.mag.sensitivity_mv_per_v_per_gauss = {:?}: must be positive (HMC1021/22: about 1.0)",
             b.sensitivity_mv_per_v_per_gauss.values()
@@ -1035,8 +1040,12 @@ impl HardwareConfig {
     /// MMC5983MA's set/reset counts; 1 for parts that report microtesla.
     pub fn sensitivity_per_ut(&self) -> [f64; 3] {
         match &self.mag {
-            MagConfig::Hmc1022Ads1115(c) | MagConfig::Hmc1022Ads1015(c) => c.bridge().volts_per_ut(),
-            MagConfig::Hmc1022Mcp3208(c) | MagConfig::Hmc1022Mcp3204(c) => c.bridge().volts_per_ut(),
+            MagConfig::Hmc1022Ads1115(c) | MagConfig::Hmc1022Ads1015(c) => {
+                c.bridge().volts_per_ut()
+            }
+            MagConfig::Hmc1022Mcp3208(c) | MagConfig::Hmc1022Mcp3204(c) => {
+                c.bridge().volts_per_ut()
+            }
             MagConfig::Mmc5983ma(_) => [mmc5983ma::COUNTS_PER_UT; 3],
             MagConfig::Hmc5883l(_) | MagConfig::Qmc5883l(_) => [1.0; 3],
         }

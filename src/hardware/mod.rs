@@ -41,8 +41,9 @@ pub use source::{HardwareSource, Health, MagFrontEnd, NoTilt, TiltFrontEnd};
 pub use tilt::{AccelPart, AccelTilt, Backoff, SerialTilt};
 
 use crate::acquisition::SensorSource;
-use crate::drivers::adxl345::Adxl345;
 use crate::drivers::ads1x15::Ads1x15;
+use crate::drivers::adxl345::Adxl345;
+use crate::drivers::hmc5883l as hmc;
 use crate::drivers::hmc5883l::Hmc5883l;
 use crate::drivers::linux::{self, OpenError};
 use crate::drivers::mcp320x::Mcp320x;
@@ -51,7 +52,6 @@ use crate::drivers::mpu6050::Mpu6050;
 use crate::drivers::qmc5883l::{self, Qmc5883l};
 use crate::drivers::sequence::{AdsBridge, McpBridge};
 use crate::drivers::strap::Level;
-use crate::drivers::hmc5883l as hmc;
 
 /// Why a hardware source could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -166,13 +166,14 @@ where
     };
     let s = c.settings(mcp3204).map_err(config_error)?;
     let device = format!("{} {}", s.chip.name(), c.spi.display());
-    let adc = McpBridge::new(Mcp320x::new(spi, s.chip, c.vref_v), s.inputs, s.frame_us).map_err(
-        |e| HardwareError::Init {
-            key: "sensors.mag.channels",
-            device: device.clone(),
-            message: e.to_string(),
-        },
-    )?;
+    let adc =
+        McpBridge::new(Mcp320x::new(spi, s.chip, c.vref_v), s.inputs, s.frame_us).map_err(|e| {
+            HardwareError::Init {
+                key: "sensors.mag.channels",
+                device: device.clone(),
+                message: e.to_string(),
+            }
+        })?;
     AnalogBridge::from_config(
         adc,
         cfg.sensitivity_per_ut(),
@@ -317,7 +318,10 @@ fn open_line(chip: &Path, line: u32, idle: Level) -> Result<linux::CdevPin, Open
     linux::open_output_line(chip, line, idle)
 }
 
-fn open(key: &'static str, r: Result<linux::I2cdev, OpenError>) -> Result<linux::I2cdev, HardwareError> {
+fn open(
+    key: &'static str,
+    r: Result<linux::I2cdev, OpenError>,
+) -> Result<linux::I2cdev, HardwareError> {
     r.map_err(|source| HardwareError::Open { key, source })
 }
 
@@ -349,12 +353,7 @@ pub fn build(
                 key: "sensors.mag.spi",
                 source,
             })?;
-            Box::new(mcp_front_end(
-                cfg,
-                spi,
-                linux::Delay,
-                open_line,
-            )?)
+            Box::new(mcp_front_end(cfg, spi, linux::Delay, open_line)?)
         }
         MagConfig::Mmc5983ma(c) => {
             let i2c = open("sensors.mag.i2c", linux::open_i2c(&c.i2c))?;

@@ -240,9 +240,7 @@ impl SerialTilt {
             (Conversion::Angles(cal), TiltReading::Angles(j)) => {
                 cal.from_sensor_angles(j.x_deg, j.y_deg)
             }
-            (Conversion::Counts(cal), TiltReading::Counts(c)) => {
-                cal.angles(c.x_counts, c.y_counts)
-            }
+            (Conversion::Counts(cal), TiltReading::Counts(c)) => cal.angles(c.x_counts, c.y_counts),
             // The decoder's protocol and the conversion are built together.
             _ => return None,
         };
@@ -289,9 +287,7 @@ impl TiltFrontEnd for SerialTilt {
                     total += n;
                     readings.extend(self.decoder.push(&buf[..n]));
                 }
-                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => {
-                    break
-                }
+                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => break,
                 Err(e) if e.kind() == ErrorKind::Interrupted => break,
                 Err(e) => {
                     let what = if e.kind() == ErrorKind::BrokenPipe {
