@@ -211,10 +211,12 @@ fn fast_output_rate_is_refused_by_how_much() {
         qmc.problems(20.0),
         vec!["sensors.rate_hz = 20: the QMC5883L gives only sensors.mag.odr_hz = 10 samples per second, 10 Hz short: raise odr_hz or lower rate_hz".to_string()]
     );
-    assert_eq!(
-        mmc.problems(0.0),
-        vec!["sensors.rate_hz = 0: must be a positive number".to_string()]
-    );
+    for c in [&mmc, &cfg] {
+        assert_eq!(
+            c.problems(0.0),
+            vec!["sensors.rate_hz = 0: must be a positive number".to_string()]
+        );
+    }
 }
 
 #[test]

@@ -103,16 +103,6 @@ pub struct BridgeConfig {
     pub amplifier_gain: PerAxis,
 }
 
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        BridgeConfig {
-            sensitivity_mv_per_v_per_gauss: PerAxis::All(1.0),
-            bridge_voltage_v: 5.0,
-            amplifier_gain: PerAxis::All(1.0),
-        }
-    }
-}
-
 impl BridgeConfig {
     /// Volts at the ADC input per microtesla, per axis.
     pub fn volts_per_ut(&self) -> [f64; 3] {
@@ -1178,7 +1168,7 @@ impl HardwareConfig {
                 None
             }
         };
-        if !rate_ok && timing.is_none() {
+        if !rate_ok {
             p.push(format!(
                 "sensors.rate_hz = {output_rate_hz}: must be a positive number"
             ));
@@ -1189,7 +1179,12 @@ impl HardwareConfig {
                 return;
             }
             if let Err(all) = check_timing(&timing, output_rate_hz) {
-                for line in all.split("; ") {
+                // check_timing joins its problems with "; "; the rate one is
+                // already reported above when the rate is not positive.
+                for line in all
+                    .split("; ")
+                    .filter(|l| rate_ok || !l.starts_with("output rate"))
+                {
                     let key = if line.starts_with("output rate") {
                         "sensors.rate_hz"
                     } else if line.starts_with("settle time") {

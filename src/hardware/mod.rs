@@ -26,7 +26,6 @@ pub mod source;
 pub mod tilt;
 
 use std::collections::BTreeMap;
-use std::fmt::Display;
 use std::os::unix::fs::FileTypeExt;
 use std::path::{Path, PathBuf};
 
@@ -432,7 +431,7 @@ pub fn probe_device(path: &Path) -> Option<String> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Some("missing device (no such file)".to_string())
         }
-        Err(e) => return Some(format!("cannot inspect: {}", plain(&e))),
+        Err(e) => return Some(format!("cannot inspect: {e}")),
     };
     if !meta.file_type().is_char_device() {
         return Some("not a device node (expected a character device)".to_string());
@@ -444,10 +443,6 @@ pub fn probe_device(path: &Path) -> Option<String> {
         );
     }
     None
-}
-
-fn plain(e: &dyn Display) -> String {
-    e.to_string()
 }
 
 /// Whether this process may read and write `path` (access(2) with the real
