@@ -67,6 +67,16 @@ pub enum NmeaError {
         /// The magnitude limit.
         limit: f64,
     },
+    /// A text field that the sentence cannot carry.
+    #[error("{sentence} {field} {value:?} is not 1-8 upper-case letters or digits")]
+    InvalidField {
+        /// Sentence being encoded.
+        sentence: &'static str,
+        /// Field name.
+        field: &'static str,
+        /// The offending text.
+        value: String,
+    },
     /// A status letter that PTNTHTM does not define.
     #[error("PTNTHTM {field} status {letter:?} is not one of C, L, M, N, O, P, V")]
     InvalidStatus {
@@ -431,8 +441,29 @@ pub fn xdr_pitch_roll(
         XdrNames::PitchRoll => [(pitch_deg, "PITCH"), (roll_deg, "ROLL")],
         XdrNames::HeelTrim => [(roll_deg, "HEEL"), (pitch_deg, "TRIM")],
     };
+    xdr_angles(talker, &quads)
+}
+
+/// `$--XDR` with angle transducers (type `A`, unit `D`) of any names, in
+/// the order given: `[(value_deg, name), ...]`. Names are 1-8 upper-case
+/// letters or digits.
+pub fn xdr_angles(talker: Talker, quads: &[(f64, &str)]) -> Result<String, NmeaError> {
+    const S: &str = "XDR";
     let mut body = start(talker, "XDR");
     for (value, name) in quads {
+        let value = bounded(S, "angle", *value, MAX_ABS_ANGLE_DEG)?;
+        if name.is_empty()
+            || name.len() > 8
+            || !name
+                .bytes()
+                .all(|b| b.is_ascii_uppercase() || b.is_ascii_digit())
+        {
+            return Err(NmeaError::InvalidField {
+                sentence: S,
+                field: "transducer name",
+                value: name.to_string(),
+            });
+        }
         body.push_str(",A,");
         push_signed(&mut body, value);
         body.push_str(",D,");

@@ -191,17 +191,8 @@ pub struct DeclinationConfig {
     pub fixed_deg: Option<f64>,
 }
 
-/// The HDG sentence's form (see docs/interop.md).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum HdgMode {
-    /// Deviation-corrected heading in field 1, deviation fields empty:
-    /// what OpenCPN, Signal K and gpsd read correctly.
-    #[default]
-    Interop,
-    /// Sensor heading in field 1 with the deviation in fields 2 and 3.
-    Strict,
-}
+/// The HDG sentence's form (see docs/interop.md): the encoder's own type.
+pub use crate::nmea::HdgMode;
 
 /// `[nmea.rate_hz]`: sentences per second, 0 disables.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

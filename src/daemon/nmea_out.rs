@@ -159,103 +159,78 @@ pub fn serial_capacity_check(n: &NmeaConfig) -> Result<(), String> {
     ))
 }
 
-/// A minimal NMEA 0183 encoder for compassd's five sentences.
+/// The daemon's sentences through the project's one encoder, `crate::nmea`.
 mod encoder {
     use super::{NmeaSettings, SentenceKind};
     use crate::core::Attitude;
-    use crate::daemon::config::HdgMode;
-
-    /// XOR of the bytes between `$` and `*`.
-    pub fn checksum(body: &str) -> u8 {
-        body.bytes().fold(0, |a, b| a ^ b)
-    }
-
-    fn frame(body: &str) -> String {
-        format!("${body}*{:02X}\r\n", checksum(body))
-    }
-
-    /// One decimal, no "-0.0".
-    fn one_decimal(v: f64) -> String {
-        let r = (v * 10.0).round() / 10.0;
-        let r = if r == 0.0 { 0.0 } else { r };
-        format!("{r:.1}")
-    }
-
-    /// A heading to one decimal in [0, 360): 359.96 is "0.0".
-    fn heading(v: f64) -> String {
-        let r = (v * 10.0).round() / 10.0;
-        let r = if r >= 360.0 { r - 360.0 } else { r };
-        one_decimal(r.max(0.0))
-    }
-
-    fn magnitude_ew(v: f64) -> (String, char) {
-        (one_decimal(v.abs()), if v < 0.0 { 'W' } else { 'E' })
-    }
+    use crate::nmea::{self, Talker};
 
     pub fn sentences(att: &Attitude, cfg: &NmeaSettings, kinds: &[SentenceKind]) -> Vec<String> {
-        let t = &cfg.talker;
+        // The talker is validated with the configuration; HC is the fallback
+        // that can never be wrong.
+        let t = Talker::new(&cfg.talker).unwrap_or(Talker::HC);
         let mut out = Vec::with_capacity(kinds.len());
         for kind in kinds {
-            let body = match kind {
+            let s = match kind {
                 SentenceKind::Hdg => {
-                    let var = match att.declination_deg {
-                        Some(d) => {
-                            let (m, ew) = magnitude_ew(d);
-                            format!("{m},{ew}")
-                        }
-                        None => ",".to_string(),
-                    };
-                    if cfg.hdg_mode == HdgMode::Strict {
-                        let (dev, ew) = magnitude_ew(att.deviation_deg);
-                        format!(
-                            "{t}HDG,{},{dev},{ew},{var}",
-                            heading(att.compass_heading_deg)
-                        )
-                    } else {
-                        format!("{t}HDG,{},,,{var}", heading(att.mheading_deg))
+                    // The damped magnetic heading; strict form takes the
+                    // deviation back out of it.
+                    let var = att.declination_deg;
+                    match cfg.hdg_mode {
+                        nmea::HdgMode::Interop => nmea::hdg(t, att.mheading_deg, None, var),
+                        nmea::HdgMode::Strict => nmea::hdg(
+                            t,
+                            crate::core::heading::wrap360(att.mheading_deg - att.deviation_deg),
+                            Some(att.deviation_deg),
+                            var,
+                        ),
                     }
                 }
                 SentenceKind::Hdt => match att.heading_deg {
-                    Some(h) => format!("{t}HDT,{},T", heading(h)),
+                    Some(h) => nmea::hdt(t, h),
                     None => continue,
                 },
-                SentenceKind::Hdm => format!("{t}HDM,{},M", heading(att.mheading_deg)),
-                SentenceKind::Xdr => format!(
-                    "{t}XDR,A,{},D,{},A,{},D,{}",
-                    one_decimal(att.pitch_deg.clamp(-90.0, 90.0)),
-                    cfg.xdr_pitch,
-                    one_decimal(att.roll_deg.clamp(-180.0, 180.0)),
-                    cfg.xdr_roll
+                SentenceKind::Hdm => nmea::hdm(t, att.mheading_deg),
+                SentenceKind::Xdr => nmea::xdr_angles(
+                    t,
+                    &[
+                        (att.pitch_deg.clamp(-90.0, 90.0), cfg.xdr_pitch.as_str()),
+                        (att.roll_deg.clamp(-180.0, 180.0), cfg.xdr_roll.as_str()),
+                    ],
                 ),
                 SentenceKind::Rot => match att.rot_dpm {
-                    Some(r) => format!("{t}ROT,{},A", one_decimal(r.clamp(-9999.9, 9999.9))),
+                    Some(r) => nmea::rot(
+                        t,
+                        r.clamp(-nmea::MAX_ABS_ROT_DPM, nmea::MAX_ABS_ROT_DPM),
+                        true,
+                    ),
                     None => continue,
                 },
             };
-            out.push(frame(&body));
+            // A value the sentence cannot carry is dropped, never sent wrong.
+            if let Ok(s) = s {
+                out.push(s);
+            }
         }
         out
     }
 
     /// The longest sentence of a kind, CRLF included.
     pub fn worst_case_bytes(kind: SentenceKind, cfg: &NmeaSettings) -> usize {
-        // "$" + talker + type, then the widest fields, then "*hh\r\n".
-        let head = 1 + cfg.talker.len() + 3;
-        let tail = 5;
-        let fields = match kind {
-            SentenceKind::Hdg if cfg.hdg_mode == HdgMode::Strict => ",359.9,180.0,E,180.0,W".len(),
-            SentenceKind::Hdg => ",359.9,,,180.0,W".len(),
-            SentenceKind::Hdt => ",359.9,T".len(),
-            SentenceKind::Hdm => ",359.9,M".len(),
-            SentenceKind::Xdr => {
-                ",A,-90.0,D,".len()
-                    + cfg.xdr_pitch.len()
-                    + ",A,-180.0,D,".len()
-                    + cfg.xdr_roll.len()
-            }
-            SentenceKind::Rot => ",-9999.9,A".len(),
-        };
-        head + fields + tail
+        match kind {
+            SentenceKind::Hdg => nmea::sentence_bytes(nmea::SentenceKind::Hdg(cfg.hdg_mode)),
+            SentenceKind::Hdt => nmea::sentence_bytes(nmea::SentenceKind::Hdt),
+            SentenceKind::Hdm => nmea::sentence_bytes(nmea::SentenceKind::Hdm),
+            SentenceKind::Rot => nmea::sentence_bytes(nmea::SentenceKind::Rot),
+            SentenceKind::Xdr => nmea::xdr_angles(
+                Talker::HC,
+                &[
+                    (-90.0, cfg.xdr_pitch.as_str()),
+                    (-180.0, cfg.xdr_roll.as_str()),
+                ],
+            )
+            .map_or(nmea::MAX_SENTENCE_LEN, |s| s.len()),
+        }
     }
 }
 
@@ -587,13 +562,6 @@ mod tests {
         strict.talker = "HE".into();
         let s = sentences(&att(), &strict, &[SentenceKind::Hdg]);
         assert_eq!(s, vec!["$HEHDG,98.5,2.0,E,12.6,W*55\r\n"]);
-    }
-
-    #[test]
-    fn checksums_match_real_devices() {
-        // docs/interop.md: an HMR3000 and a B&G line.
-        assert_eq!(encoder::checksum("HCHDG,271.1,10.7,E,12.2,W"), 0x52);
-        assert_eq!(encoder::checksum("SDHDG,229.8,,,1.3,E"), 0x36);
     }
 
     #[test]
