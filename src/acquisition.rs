@@ -79,6 +79,27 @@ pub trait SensorSource: Send {
     fn devices(&self) -> Vec<DeviceStatus>;
 }
 
+/// A source whose simulator truth is not published: drops `Truth` events.
+pub struct WithoutTruth(pub Box<dyn SensorSource>);
+
+impl SensorSource for WithoutTruth {
+    fn cycle(
+        &mut self,
+        now_s: f64,
+        refresh_offset: bool,
+    ) -> Result<Vec<(f64, SensorEvent)>, SourceError> {
+        let mut ev = self.0.cycle(now_s, refresh_offset)?;
+        ev.retain(|(_, e)| !matches!(e, SensorEvent::Truth(_)));
+        Ok(ev)
+    }
+    fn period_s(&self) -> f64 {
+        self.0.period_s()
+    }
+    fn devices(&self) -> Vec<DeviceStatus> {
+        self.0.devices()
+    }
+}
+
 /// A report as published: the core's attitude, and the truth when simulated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Published {

@@ -5,21 +5,61 @@
 //! to a [`SensorSource`] and a [`CompassConfig`]; opens no device itself
 //! (sources open theirs when built).
 
-use crate::acquisition::{DeviceStatus, SensorEvent, SensorSource, SourceError, Truth};
-use crate::core::heading::wrap360;
-use crate::core::{CompassConfig, DeclinationSource, MagSample, Mounting, TiltSample};
+use nalgebra::{Matrix3, Vector3};
+
+use crate::acquisition::SensorSource;
+use crate::core::{
+    CompassConfig, DeclinationSource, ExpectedField, IronCorrection, MotionConfig, Mounting,
+};
+use crate::hardware::HardwareConfig;
+use crate::sim::{SimConfig, SimSource, Simulator};
 
 use super::config::{Config, ConfigError, Problem};
 
-/// The core's configuration from `[core]` and `[declination]`.
-pub fn compass_config(cfg: &Config) -> Result<CompassConfig, Problem> {
-    let mounting = cfg.core.mounting().map_err(|e| Problem {
-        key: "core.mounting".into(),
-        message: e.to_string(),
+fn problem(key: &str, message: impl Into<String>) -> Problem {
+    Problem {
+        key: key.into(),
+        message: message.into(),
         location: None,
-    })?;
+    }
+}
+
+/// A line `"sensors.mag.i2c = /dev/i2c-1: missing device"` as a problem
+/// keyed by its first dotted key.
+fn problem_from_line(line: &str) -> Problem {
+    let cut = [" = ", ": "]
+        .iter()
+        .filter_map(|sep| line.find(sep).map(|i| (i, sep.len())))
+        .min();
+    match cut {
+        Some((i, n)) if line.starts_with("sensors.") => {
+            let key = line[..i]
+                .split(", ")
+                .next()
+                .unwrap_or("sensors")
+                .to_string();
+            Problem {
+                key,
+                message: line[i + n..].to_string(),
+                location: None,
+            }
+        }
+        _ => problem("sensors", line),
+    }
+}
+
+/// The core's configuration from `[core]` and `[declination]`; the backend
+/// adds what only it knows (sensitivity, expected field).
+pub fn compass_config(cfg: &Config) -> Result<CompassConfig, Problem> {
+    let mounting = cfg
+        .core
+        .mounting()
+        .map_err(|e| problem("core.mounting", e.to_string()))?;
+    let accel_mounting = Mounting::from_name(&cfg.core.accel_mounting)
+        .map_err(|e| problem("core.accel_mounting", e.to_string()))?;
     Ok(CompassConfig {
         mag_mounting: mounting,
+        accel_mounting,
         damping_tau_s: cfg.core.damping_s,
         rot_tau_s: cfg.core.rot_tau_s,
         tilt_tau_s: cfg.core.tilt_tau_s,
@@ -30,145 +70,149 @@ pub fn compass_config(cfg: &Config) -> Result<CompassConfig, Problem> {
             .declination
             .fixed_deg
             .map(|d| (d, DeclinationSource::Fixed)),
+        motion: MotionConfig {
+            turn_compensation: cfg.core.turn_compensation,
+            tilt_sensor_tau_s: cfg.core.tilt_sensor_tau_s,
+            ..MotionConfig::default()
+        },
         ..CompassConfig::default()
     })
 }
 
-/// Backend-specific checks, for validation.
-pub fn check(cfg: &Config) -> Vec<Problem> {
-    let mut out = Vec::new();
-    if cfg.sensors.backend == "sim" {
-        if let Err(p) = PlaceholderSource::from_config(cfg) {
-            out.push(p);
+/// The `[sim]` section, with the daemon's rate, validated.
+pub fn sim_config(cfg: &Config) -> Result<SimConfig, Problem> {
+    let table = cfg.sim.clone().unwrap_or_default();
+    let mut sim: SimConfig = toml::Value::Table(table)
+        .try_into()
+        .map_err(|e: toml::de::Error| problem("sim", e.message().to_string()))?;
+    sim.mag_rate_hz = cfg.sensors.rate_hz;
+    sim.validate().map_err(|e| problem("sim", e.to_string()))?;
+    Ok(sim)
+}
+
+/// The `[sensors.*]` tables of the hardware backend.
+pub fn hardware_config(cfg: &Config) -> Result<HardwareConfig, Problem> {
+    let mut t = toml::Table::new();
+    for (k, v) in [
+        ("mag", &cfg.sensors.mag),
+        ("strap", &cfg.sensors.strap),
+        ("tilt", &cfg.sensors.tilt),
+    ] {
+        if let Some(v) = v {
+            t.insert(k.into(), toml::Value::Table(v.clone()));
         }
     }
-    out
+    if !t.contains_key("mag") {
+        return Err(problem(
+            "sensors.mag",
+            "the hardware backend needs a [sensors.mag] table (see config/examples/)",
+        ));
+    }
+    HardwareConfig::from_sensors_table(&t).map_err(|e| problem("sensors", e.message().to_string()))
+}
+
+/// Backend-specific checks of the configuration (no device access).
+pub fn check(cfg: &Config) -> Vec<Problem> {
+    match cfg.sensors.backend.as_str() {
+        "sim" => match sim_config(cfg) {
+            Ok(s) => match crate::sim::earth_field_ned_ut(&s) {
+                Ok(_) => vec![],
+                Err(e) => vec![problem("sim", e)],
+            },
+            Err(p) => vec![p],
+        },
+        "hardware" => match hardware_config(cfg) {
+            Ok(h) => h
+                .problems(cfg.sensors.rate_hz)
+                .iter()
+                .map(|l| problem_from_line(l))
+                .collect(),
+            Err(p) => vec![p],
+        },
+        _ => vec![],
+    }
+}
+
+/// The devices the backend would open, each missing one as a problem (for `--check`).
+pub fn check_devices(cfg: &Config) -> Vec<Problem> {
+    match (cfg.sensors.backend.as_str(), hardware_config(cfg)) {
+        ("hardware", Ok(h)) => crate::hardware::check_devices(&h)
+            .iter()
+            .map(|l| problem_from_line(l))
+            .collect(),
+        _ => vec![],
+    }
+}
+
+/// Expected field strength and dip from a NED field, microtesla.
+pub fn expected_from_ned(ned: [f64; 3]) -> ExpectedField {
+    let h = ned[0].hypot(ned[1]);
+    ExpectedField {
+        total_ut: (h * h + ned[2] * ned[2]).sqrt(),
+        dip_deg: ned[2].atan2(h).to_degrees(),
+    }
+}
+
+/// A built sensor source with what the backend knows about it.
+pub struct Built {
+    pub source: Box<dyn SensorSource>,
+    pub compass: CompassConfig,
+    /// Whether `SIM` truth reports are published.
+    pub publish_truth: bool,
 }
 
 /// The sensor source named by `sensors.backend`, and the core's configuration.
-pub fn build_source(cfg: &Config) -> Result<(Box<dyn SensorSource>, CompassConfig), ConfigError> {
-    let compass = compass_config(cfg).map_err(|p| ConfigError::Invalid(vec![p]))?;
-    let source: Box<dyn SensorSource> = match cfg.sensors.backend.as_str() {
-        "sim" => Box::new(
-            PlaceholderSource::from_config(cfg).map_err(|p| ConfigError::Invalid(vec![p]))?,
-        ),
-        other => {
-            return Err(ConfigError::Invalid(vec![Problem {
-                key: "sensors.backend".into(),
-                message: format!(
-                    "unknown backend {other:?}; known: {}",
-                    super::config::BACKENDS.join(", ")
-                ),
-                location: None,
-            }]))
-        }
-    };
-    Ok((source, compass))
-}
-
-/// A small deterministic stand-in for the physical simulator: a level
-/// vehicle turning steadily at `turn_rate_dps` in a 50 uT field dipping
-/// 65 degrees, with no sensor errors. It emits fields in microtesla in the
-/// sensor frame of the configured mounting, a level tilt, and the truth.
-#[derive(Debug, Clone)]
-pub struct PlaceholderSource {
-    period_s: f64,
-    turn_rate_dps: f64,
-    field_ut: f64,
-    dip_deg: f64,
-    declination_deg: f64,
-    publish_truth: bool,
-    mounting: Mounting,
-    last_good_s: Option<f64>,
-}
-
-impl PlaceholderSource {
-    pub const FIELD_UT: f64 = 50.0;
-    pub const DIP_DEG: f64 = 65.0;
-    pub const TURN_RATE_DPS: f64 = 3.0;
-
-    pub fn from_config(cfg: &Config) -> Result<PlaceholderSource, Problem> {
-        let publish_truth = match cfg.sim.as_ref().and_then(|s| s.get("publish_truth")) {
-            None => false,
-            Some(toml::Value::Boolean(b)) => *b,
-            Some(other) => {
-                return Err(Problem {
-                    key: "sim.publish_truth".into(),
-                    message: format!("expected true or false, got a {}", other.type_str()),
-                    location: None,
-                })
+pub fn build(cfg: &Config) -> Result<Built, ConfigError> {
+    let invalid = |p: Problem| ConfigError::Invalid(vec![p]);
+    let mut compass = compass_config(cfg).map_err(invalid)?;
+    match cfg.sensors.backend.as_str() {
+        "sim" => {
+            let sc = sim_config(cfg).map_err(invalid)?;
+            let earth =
+                crate::sim::earth_field_ned_ut(&sc).map_err(|e| invalid(problem("sim", e)))?;
+            let sim =
+                Simulator::new(&sc, earth).map_err(|e| invalid(problem("sim", e.to_string())))?;
+            compass.sensitivity_per_ut = sim.sensitivity_v_per_ut();
+            compass.expected_field = Some(expected_from_ned(earth));
+            if sc.start_calibrated {
+                let (offset, m) = crate::sim::ideal_calibration(&sc)
+                    .map_err(|e| invalid(problem("sim.platform", e.to_string())))?;
+                compass.iron = Some(IronCorrection {
+                    offset_ut: Vector3::from(offset),
+                    matrix: Matrix3::from_fn(|i, j| m[i][j]),
+                    residual_ut: 0.0,
+                });
             }
-        };
-        Ok(PlaceholderSource {
-            period_s: 1.0 / cfg.sensors.rate_hz,
-            turn_rate_dps: Self::TURN_RATE_DPS,
-            field_ut: Self::FIELD_UT,
-            dip_deg: Self::DIP_DEG,
-            declination_deg: cfg.declination.fixed_deg.unwrap_or(0.0),
-            publish_truth,
-            mounting: cfg.core.mounting().unwrap_or_default(),
-            last_good_s: None,
-        })
-    }
-
-    /// The magnetic heading at source time `t_s`, degrees.
-    pub fn mheading_at(&self, t_s: f64) -> f64 {
-        wrap360(self.turn_rate_dps * t_s)
+            Ok(Built {
+                source: Box::new(SimSource::new(sim)),
+                compass,
+                publish_truth: sc.publish_truth,
+            })
+        }
+        "hardware" => {
+            let hw = hardware_config(cfg).map_err(invalid)?;
+            compass.sensitivity_per_ut = hw.sensitivity_per_ut();
+            let source = crate::hardware::build(&hw, cfg.sensors.rate_hz)
+                .map_err(|e| invalid(problem("sensors", e.to_string())))?;
+            Ok(Built {
+                source,
+                compass,
+                publish_truth: false,
+            })
+        }
+        other => Err(invalid(problem(
+            "sensors.backend",
+            format!(
+                "unknown backend {other:?}; known: {}",
+                super::config::BACKENDS.join(", ")
+            ),
+        ))),
     }
 }
 
-impl SensorSource for PlaceholderSource {
-    fn cycle(
-        &mut self,
-        now_s: f64,
-        _refresh_offset: bool,
-    ) -> Result<Vec<(f64, SensorEvent)>, SourceError> {
-        let psi = self.mheading_at(now_s).to_radians();
-        let dip = self.dip_deg.to_radians();
-        let h = self.field_ut * dip.cos();
-        // Level body frame (forward, right, down): heading = atan2(-y, x).
-        let body = nalgebra::Vector3::new(h * psi.cos(), -h * psi.sin(), self.field_ut * dip.sin());
-        let sensor = self.mounting.matrix().transpose() * body;
-        let mut ev = vec![(
-            now_s,
-            SensorEvent::Tilt(TiltSample::Euler {
-                pitch_deg: 0.0,
-                roll_deg: 0.0,
-            }),
-        )];
-        if self.publish_truth {
-            let m = self.mheading_at(now_s);
-            ev.push((
-                now_s,
-                SensorEvent::Truth(Truth {
-                    heading_deg: wrap360(m + self.declination_deg),
-                    mheading_deg: m,
-                    pitch_deg: 0.0,
-                    roll_deg: 0.0,
-                }),
-            ));
-        }
-        ev.push((
-            now_s,
-            SensorEvent::Mag(MagSample::FieldUt([sensor.x, sensor.y, sensor.z])),
-        ));
-        self.last_good_s = Some(now_s);
-        Ok(ev)
-    }
-
-    fn period_s(&self) -> f64 {
-        self.period_s
-    }
-
-    fn devices(&self) -> Vec<DeviceStatus> {
-        vec![DeviceStatus {
-            role: "magnetometer+tilt".into(),
-            device: "placeholder simulator".into(),
-            state: "ok".into(),
-            last_good_s: self.last_good_s,
-            ..DeviceStatus::default()
-        }]
-    }
+/// The sensor source and the core's configuration (see [`build`]).
+pub fn build_source(cfg: &Config) -> Result<(Box<dyn SensorSource>, CompassConfig), ConfigError> {
+    build(cfg).map(|b| (b.source, b.compass))
 }
 
 #[cfg(test)]
@@ -178,30 +222,26 @@ mod tests {
     use crate::core::Compass;
 
     #[test]
-    fn placeholder_heading_matches_its_truth_for_any_mounting() {
-        for mounting in ["x-forward,z-down", "y-forward,z-up", "-z-forward,x-down"] {
-            let mut cfg = Config::default();
-            cfg.core.mounting = mounting.into();
-            cfg.declination.fixed_deg = Some(-12.5);
-            let mut sim = toml::Table::new();
-            sim.insert("publish_truth".into(), toml::Value::Boolean(true));
-            cfg.sim = Some(sim);
-            let (mut src, cc) = build_source(&cfg).unwrap();
-            let mut compass = Compass::new(cc);
-            let out = run_offline(src.as_mut(), &mut compass, 0.0, 50);
-            assert_eq!(out.len(), 50);
-            for (att, truth) in &out {
-                let truth = truth.expect("truth published");
-                let e = Compass::heading_error(att.mheading_deg, truth.mheading_deg);
-                assert!(e.abs() < 1e-9, "{mounting}: {e}");
-                let t = att.heading_deg.unwrap();
-                assert!(Compass::heading_error(t, truth.heading_deg).abs() < 1e-9);
-                assert!((att.field_ut - 50.0).abs() < 1e-9);
-                assert!((att.dip_deg - 65.0).abs() < 1e-9);
-            }
-            // 3 deg/s at 10 Hz: the 50th sample (t = 4.9 s) is at 14.7 deg.
-            assert!((out[49].0.mheading_deg - 14.7).abs() < 1e-9);
+    fn simulator_backend_heading_matches_its_truth() {
+        let mut cfg = Config::default();
+        let mut sim = toml::Table::new();
+        sim.insert("publish_truth".into(), toml::Value::Boolean(true));
+        cfg.sim = Some(sim);
+        cfg.declination.fixed_deg = Some(-0.9);
+        let b = build(&cfg).unwrap();
+        assert!(b.publish_truth);
+        let (mut src, cc) = (b.source, b.compass);
+        let mut compass = Compass::new(cc);
+        let out = run_offline(src.as_mut(), &mut compass, 0.0, 300);
+        assert_eq!(out.len(), 300);
+        let mut worst = 0.0f64;
+        for (att, truth) in out.iter().skip(20) {
+            let truth = truth.expect("truth each cycle");
+            worst = worst.max(Compass::heading_error(att.mheading_deg, truth.mheading_deg).abs());
         }
+        // Seed error figures, default scenario: within a couple of degrees
+        // even in the first 30 s of turns (accuracy is measured in the docs).
+        assert!(worst < 3.0, "worst {worst}");
     }
 
     #[test]
@@ -213,7 +253,25 @@ mod tests {
         };
         assert_eq!(
             e.to_string(),
-            "sensors.backend: unknown backend \"ouija\"; known: sim"
+            "sensors.backend: unknown backend \"ouija\"; known: sim, hardware"
         );
+    }
+
+    #[test]
+    fn hardware_backend_without_a_magnetometer_is_a_clear_problem() {
+        let mut cfg = Config::default();
+        cfg.sensors.backend = "hardware".into();
+        let p = check(&cfg);
+        assert_eq!(p.len(), 1);
+        assert_eq!(p[0].key, "sensors.mag");
+    }
+
+    #[test]
+    fn hardware_lines_become_keyed_problems() {
+        let p = problem_from_line(
+            "sensors.mag.i2c, sensors.tilt.i2c = /dev/i2c-1: missing device (no such file)",
+        );
+        assert_eq!(p.key, "sensors.mag.i2c");
+        assert_eq!(p.message, "/dev/i2c-1: missing device (no such file)");
     }
 }

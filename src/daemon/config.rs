@@ -98,6 +98,16 @@ pub struct SensorsConfig {
     pub backend: String,
     /// Sensor cycles (magnetometer samples, reports) per second.
     pub rate_hz: f64,
+    /// `backend = "hardware"`: the magnetometer chain (see
+    /// `config/examples/` and `crate::hardware::HardwareConfig`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mag: Option<toml::Table>,
+    /// `backend = "hardware"`: the set/reset strap driver.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub strap: Option<toml::Table>,
+    /// `backend = "hardware"`: the tilt source.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tilt: Option<toml::Table>,
 }
 
 impl Default for SensorsConfig {
@@ -105,6 +115,9 @@ impl Default for SensorsConfig {
         SensorsConfig {
             backend: "sim".into(),
             rate_hz: 10.0,
+            mag: None,
+            strap: None,
+            tilt: None,
         }
     }
 }
@@ -152,6 +165,13 @@ pub struct CoreConfig {
     /// Beyond this pitch or roll the heading is invalid, degrees.
     pub max_tilt_deg: f64,
     pub offset_refresh: OffsetRefresh,
+    /// The tilt sensor's own first-order lag, seconds (an electrolytic
+    /// sensor's fluid: 0.1-0.5 s); the core inverts it. 0: no lag.
+    pub tilt_sensor_tau_s: f64,
+    /// Correct the apparent tilt of turns and speed changes from GPS speed.
+    pub turn_compensation: bool,
+    /// Mounting of an accelerometer tilt source (same syntax as `mounting`).
+    pub accel_mounting: String,
 }
 
 impl Default for CoreConfig {
@@ -167,6 +187,9 @@ impl Default for CoreConfig {
             tilt_stale_s: 1.0,
             max_tilt_deg: 60.0,
             offset_refresh: OffsetRefresh::EverySample,
+            tilt_sensor_tau_s: 0.0,
+            turn_compensation: true,
+            accel_mounting: "x-forward,z-down".into(),
         }
     }
 }
@@ -314,7 +337,7 @@ impl NmeaConfig {
 }
 
 /// Backends `sensors.backend` may name.
-pub const BACKENDS: &[&str] = &["sim"];
+pub const BACKENDS: &[&str] = &["sim", "hardware"];
 
 /// Serial rates a UART driver offers.
 pub const BAUD_RATES: &[u32] = &[1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200];
@@ -928,7 +951,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
 /// What `--check` adds to [`validate`]: the groups exist, the socket's
 /// directory exists, the devices named exist.
 pub fn check_system(c: &Config) -> Vec<Problem> {
-    let mut out = Vec::new();
+    let mut out = super::backend::check_devices(c);
     for (key, g) in [
         ("socket.group", &c.socket.group),
         ("socket.admin_group", &c.socket.admin_group),

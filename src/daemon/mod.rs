@@ -177,7 +177,13 @@ pub async fn serve(
 ) -> Result<(), DaemonError> {
     let mut loaded = opts.loaded;
     let cfg = loaded.config.clone();
-    let (source, compass_cfg) = backend::build_source(&cfg)?;
+    let built = backend::build(&cfg)?;
+    let compass_cfg = built.compass;
+    let source: Box<dyn crate::acquisition::SensorSource> = if built.publish_truth {
+        built.source
+    } else {
+        Box::new(crate::acquisition::WithoutTruth(built.source))
+    };
     let sensor_period_s = source.period_s();
     let admin_gid = cfg
         .socket

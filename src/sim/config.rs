@@ -22,6 +22,10 @@ pub struct SimConfig {
     pub seed: u64,
     /// Publish `SIM` truth reports beside `ATT` (read by the daemon).
     pub publish_truth: bool,
+    /// The daemon starts with the exact hard/soft-iron calibration of the
+    /// simulated platform (as if calibrated before) while no stored
+    /// calibration is active.
+    pub start_calibrated: bool,
     /// Magnetometer cycle rate, Hz (also the source's cycle rate).
     pub mag_rate_hz: f64,
     /// Tilt-bridge reading rate, Hz.
@@ -416,6 +420,7 @@ impl Default for SimConfig {
         SimConfig {
             seed: 1,
             publish_truth: false,
+            start_calibrated: true,
             mag_rate_hz: 10.0,
             tilt_rate_hz: 10.0,
             gps: true,
