@@ -90,7 +90,7 @@ fn unknown_key_names_the_key_and_its_line() {
     assert_eq!(
         lines[0],
         format!(
-            "compassd: {}:{line}: sensors.backned: unknown field `backned`, expected `backend` or `rate_hz`",
+            "compassd: {}:{line}: sensors.backned: unknown field `backned`, expected one of `backend`, `rate_hz`, `mag`, `strap`, `tilt`",
             sb.config.display()
         )
     );

@@ -69,7 +69,9 @@ fn poll_gives_an_att_with_the_contract_fields() {
 #[test]
 fn watch_att_matches_sim_truth_with_the_same_seq() {
     let sb = Sandbox::new();
-    let d = sb.start(&["declination.fixed_deg=-12.5"]);
+    // The simulator's declination in sim.toml (WMM at the Solent, June 2026):
+    // atan2(0.285, 19.957) = 0.818 degree east.
+    let d = sb.start(&["declination.fixed_deg=0.82"]);
     let mut c = d.client();
     c.send(json!({"cmd": "watch", "enable": true}));
     let mut pairs = 0;
@@ -99,11 +101,11 @@ fn watch_att_matches_sim_truth_with_the_same_seq() {
                 assert!(e.abs() < 1.0, "mheading {att} vs {v}");
                 let e = heading_diff(num(&att, "heading"), num(&v, "heading"));
                 assert!(e.abs() < 1.0, "heading {att} vs {v}");
-                let e = heading_diff(num(&att, "heading"), num(&att, "mheading") - 12.5);
+                let e = heading_diff(num(&att, "heading"), num(&att, "mheading") + 0.82);
                 assert!(e.abs() < 0.011, "heading = mheading + declination: {att}");
                 assert!((num(&att, "pitch") - num(&v, "pitch")).abs() < 1.0);
                 assert!((num(&att, "roll") - num(&v, "roll")).abs() < 1.0);
-                assert_eq!(att["declination"], -12.5);
+                assert_eq!(att["declination"], 0.82);
                 assert_eq!(att["declination_source"], "fixed");
                 pairs += 1;
             }

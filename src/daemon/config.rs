@@ -1173,7 +1173,7 @@ talker = \"hc\"
         );
         assert_eq!(
             lines[2],
-            "--set: sensors.backend: unknown backend \"ouija\"; known: sim"
+            "--set: sensors.backend: unknown backend \"ouija\"; known: sim, hardware"
         );
         assert!(
             lines[3].starts_with("test.toml:6: core.mounting: "),
