@@ -154,6 +154,39 @@ impl IronCalibration {
     }
 }
 
+impl IronCalibration {
+    /// The core's correction for this calibration, carrying the RMS residual
+    /// of the fit that produced it (microtesla; the core's uncertainty uses
+    /// it).
+    pub fn to_correction(&self, residual_ut: f64) -> crate::core::IronCorrection {
+        crate::core::IronCorrection {
+            offset_ut: Vector3::from(self.offset_ut),
+            matrix: self.matrix3(),
+            residual_ut: if residual_ut.is_finite() && residual_ut > 0.0 {
+                residual_ut
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+/// The same `m = W (h - b)` in the core's form (residual unknown: 0).
+impl From<IronCalibration> for crate::core::IronCorrection {
+    fn from(c: IronCalibration) -> Self {
+        c.to_correction(0.0)
+    }
+}
+
+/// The same curve in the core's form: `coeffs_deg` = [A, B, C, D, E].
+impl From<Deviation> for crate::core::DeviationCurve {
+    fn from(d: Deviation) -> Self {
+        crate::core::DeviationCurve {
+            coeffs_deg: [d.a_deg, d.b_deg, d.c_deg, d.d_deg, d.e_deg],
+        }
+    }
+}
+
 /// Why a fit could not be computed at all (as opposed to a fit that was
 /// computed and then refused by a gate, see [`quality::Reason`]).
 #[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
@@ -382,6 +415,34 @@ mod tests {
         let m = level_rotation(pitch, roll) * Vector3::new(x, y, -z_up);
         assert!((m - Vector3::from(v)).norm() < 1e-12);
         assert!((m.norm() - Vector3::new(x, y, z_up).norm()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn conversions_to_the_core_keep_the_model() {
+        let cal = IronCalibration {
+            offset_ut: [1.0, 2.0, 3.0],
+            matrix: [[2.0, 0.5, 0.0], [0.0, 3.0, 1.0], [0.25, 0.0, 1.0]],
+        };
+        let h = [2.0, 4.0, 8.0];
+        let core: crate::core::IronCorrection = cal.into();
+        assert_eq!(core.residual_ut, 0.0);
+        assert_eq!(
+            <[f64; 3]>::from(core.apply(&Vector3::from(h))),
+            cal.apply(h)
+        );
+        assert_eq!(cal.to_correction(0.12).residual_ut, 0.12);
+        assert_eq!(cal.to_correction(f64::NAN).residual_ut, 0.0);
+        let d = Deviation {
+            a_deg: 0.5,
+            b_deg: -1.0,
+            c_deg: 2.0,
+            d_deg: 0.25,
+            e_deg: -0.75,
+        };
+        let curve: crate::core::DeviationCurve = d.into();
+        for h in [0.0, 37.0, 90.0, 211.0, 359.0] {
+            assert!((curve.at(h) - d.at(h)).abs() < 1e-12, "{h}");
+        }
     }
 
     #[test]
