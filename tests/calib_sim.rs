@@ -483,20 +483,20 @@ fn calibration_on_the_simulator_against_truth() {
     assert!(level_true.0 < 0.3, "{level_true:?}");
     assert!(tilted_true.0 < 0.3, "{tilted_true:?}");
 
-    // 1. Uncalibrated, the core's turn compensation follows the rate of a
-    //    heading that the hard iron throws about: the centripetal correction
-    //    it takes off the tilt is wrong, the levelled samples scatter, and
-    //    the shown heading swings far faster than the real 3 deg/s. The
-    //    session refuses. (When turn compensation stops depending on the
-    //    uncalibrated heading, this row is accepted: update it.)
-    let e = as_is.as_ref().expect_err("level as configured refused");
-    assert!(
-        has(
-            e,
-            |r| matches!(r, Reason::TurnedTooFast { rate_deg_s, .. } if *rate_deg_s > 10.0)
-        ),
-        "{e}"
-    );
+    // 1. Uncalibrated, the core does not apply turn compensation (the
+    //    rate of an uncalibrated heading is not the turn rate), and the
+    //    session judges the turn rate by its own fit's headings: one pass
+    //    as configured is accepted, the same fit as with compensation off.
+    let r = as_is.as_ref().expect("level as configured accepted");
+    let iron = r.iron.expect("an iron calibration");
+    for k in 0..3 {
+        assert!(
+            (iron.offset_ut[k] - pass1_cal.offset_ut[k]).abs() < 1e-9,
+            "{iron:?} vs {pass1_cal:?}"
+        );
+    }
+    let rate = r.quality.turn_rate_deg_s.expect("turn rate judged");
+    assert!((rate - TURN_RATE_DPS).abs() < 0.5, "turn rate {rate}");
 
     // 2. Turn compensation off: the apparent heel of the turn,
     //    atan(v w / g), tips the levelled samples and the fit puts
@@ -545,8 +545,7 @@ fn calibration_on_the_simulator_against_truth() {
     assert!(tilted_sea2.0 < tilted_pass2.0 / 3.0, "{tilted_sea2:?}");
 
     // 6. +-15 degrees shows the 3-D fit a cap of the sphere: refused for
-    //    coverage and conditioning, and for the dip when the tilt comes
-    //    from the core's turn compensation on an uncalibrated heading.
+    //    coverage and conditioning.
     let e = three_gated.as_ref().unwrap_err();
     assert!(
         has(
@@ -563,11 +562,14 @@ fn calibration_on_the_simulator_against_truth() {
         "{e}"
     );
     assert_eq!(e.reasons.len(), 2, "{e}");
+    // As configured (no turn compensation while uncalibrated) the dip is
+    // consistent: only coverage and conditioning refuse it.
     let e = three_as_is.as_ref().unwrap_err();
     assert!(
-        has(e, |r| matches!(r, Reason::DipInconsistent { .. })),
+        !has(e, |r| matches!(r, Reason::DipInconsistent { .. })),
         "{e}"
     );
+    assert_eq!(e.reasons.len(), 2, "{e}");
     // Forced through, the fit is plausible but not the target: the cap
     // leaves a combination of offset and matrix weakly determined, and the
     // systematic errors (sensitivity drift with temperature, linearity)

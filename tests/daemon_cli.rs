@@ -267,7 +267,10 @@ fn record_writes_a_recording_that_replays_to_the_same_headings() {
     args.extend(["--record".to_string(), rec.display().to_string()]);
     // The recording holds raw (uncalibrated) fields: run uncalibrated so the
     // replay without a calibration file sees the same numbers.
-    args.extend(["--set".to_string(), "sim.start_calibrated=false".to_string()]);
+    args.extend([
+        "--set".to_string(),
+        "sim.start_calibrated=false".to_string(),
+    ]);
     let mut d = common::Daemon::spawn(&args, &sb.socket, &sb.dir.path().join("stderr.log"));
     let mut c = d.client();
     c.send(serde_json::json!({"cmd": "watch", "enable": true}));

@@ -211,6 +211,7 @@ struct Sample {
     raw: [f64; 3],
     pitch_deg: f64,
     roll_deg: f64,
+    t_s: f64,
 }
 
 /// The calibration session.
@@ -370,6 +371,7 @@ impl CalSession {
             raw: raw_body_ut,
             pitch_deg: if tilt_known { pitch_deg } else { f64::NAN },
             roll_deg: if tilt_known { roll_deg } else { f64::NAN },
+            t_s,
         });
         self.since_refit += 1;
         if self.since_refit >= self.config.refit_every.max(1) {
@@ -504,6 +506,22 @@ impl CalSession {
         percentile(&rates, 0.9)
     }
 
+    /// Turn rate of the stored samples' headings with a calibration applied.
+    fn turn_rate_with(&self, cal: &IronCalibration) -> Option<f64> {
+        let track: Vec<(f64, f64)> = self
+            .samples
+            .iter()
+            .map(|s| {
+                let m = super::body_to_level(cal.apply(s.raw), s.pitch_deg, s.roll_deg);
+                ((-m[1]).atan2(m[0]).to_degrees(), s.t_s)
+            })
+            .collect();
+        percentile(
+            &turn_rates_deg_s(&track, self.config.turn_rate_interval_s),
+            0.9,
+        )
+    }
+
     fn refuse(&self, reasons: Vec<Reason>, quality: Option<Quality>) -> Refusal {
         Refusal {
             mode: self.mode,
@@ -573,7 +591,13 @@ impl CalSession {
             }
         };
         if self.mode != CalMode::ThreeD {
-            quality.turn_rate_deg_s = self.turn_rate();
+            // Judge the turn rate by the headings of this fit: the heading
+            // shown while uncalibrated can turn at a very different rate
+            // (hard iron larger than the horizontal field makes it swing).
+            quality.turn_rate_deg_s = match (&fit, fit.calibration()) {
+                (Fitted::Level(_), Some(cal)) => self.turn_rate_with(&cal),
+                _ => self.turn_rate(),
+            };
         }
         match evaluate(&fit, &quality, &self.gates) {
             Verdict::Refused(reasons) => Err(self.refuse(reasons, Some(quality))),

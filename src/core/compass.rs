@@ -461,8 +461,11 @@ impl Compass {
     /// sensor so that both line up.
     fn turn_corrected(&mut self, raw: Tilt, now_s: f64) -> Tilt {
         let m = self.cfg.motion;
+        // Uncalibrated, the heading's rate is not the turn rate (hard iron
+        // can exceed the horizontal field): no correction from it.
+        let calibrated = self.cfg.iron.is_some();
         let target = match (
-            m.turn_compensation,
+            m.turn_compensation && calibrated,
             self.speed_now(now_s),
             self.turn_rate.rate_dps(),
         ) {
