@@ -13,6 +13,7 @@ pub mod backend;
 pub mod config;
 pub mod nmea_out;
 pub mod rate;
+pub mod service;
 pub mod socket;
 pub mod status;
 
@@ -392,8 +393,14 @@ pub async fn serve(
         stop_rx.clone(),
     ));
 
-    // Tell systemd (a no-op elsewhere).
+    // Tell systemd (a no-op elsewhere): ready, then status and watchdog.
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    tasks.spawn(service::run(
+        acq.status.clone(),
+        shared.latest.clone(),
+        cfg.sensors.rate_hz,
+        stop_rx.clone(),
+    ));
     tracing::info!(
         config = %loaded.source.name,
         socket = %cfg.socket.path.display(),

@@ -26,6 +26,10 @@ pub struct SimConfig {
     /// simulated platform (as if calibrated before) while no stored
     /// calibration is active.
     pub start_calibrated: bool,
+    /// Fault injection: after this many seconds the simulated bus stops
+    /// answering (a cycle blocks for good), as a hung I2C bus does. For
+    /// testing the watchdog; absent in normal use.
+    pub hang_after_s: Option<f64>,
     /// Magnetometer cycle rate, Hz (also the source's cycle rate).
     pub mag_rate_hz: f64,
     /// Tilt-bridge reading rate, Hz.
@@ -421,6 +425,7 @@ impl Default for SimConfig {
             seed: 1,
             publish_truth: false,
             start_calibrated: true,
+            hang_after_s: None,
             mag_rate_hz: 10.0,
             tilt_rate_hz: 10.0,
             gps: true,

@@ -401,8 +401,14 @@ impl SensorSource for SimSource {
                 message: format!("cycle time {now_s} is not finite"),
             });
         }
-        let mut events = Vec::with_capacity(4);
         let cfg = self.sim.config();
+        if cfg.hang_after_s.is_some_and(|h| now_s >= h) {
+            // A hung bus: the transfer never completes.
+            loop {
+                std::thread::sleep(std::time::Duration::from_secs(3600));
+            }
+        }
+        let mut events = Vec::with_capacity(4);
         if cfg.gps {
             let rate = cfg.gps_rate_hz;
             let (first, last) = due_range(self.next_gps_k, now_s, rate, 4);

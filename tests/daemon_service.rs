@@ -1,0 +1,76 @@
+//! The systemd protocol as a service manager sees it: READY once the outputs
+//! are up, STATUS text, and WATCHDOG pings only while the sensor loop makes
+//! progress — a hung bus stops them.
+
+mod common;
+
+use std::os::unix::net::UnixDatagram;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{Sandbox, COMPASSD};
+
+fn messages(sock: &UnixDatagram, for_how_long: Duration) -> Vec<String> {
+    let mut out = Vec::new();
+    let end = Instant::now() + for_how_long;
+    let mut buf = [0u8; 4096];
+    while Instant::now() < end {
+        if let Ok(n) = sock.recv(&mut buf) {
+            out.push(String::from_utf8_lossy(&buf[..n]).to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn ready_status_and_watchdog_until_the_bus_hangs() {
+    let sb = Sandbox::new();
+    let notify = sb.dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&notify).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let mut args = sb.base_args();
+    // The simulated bus hangs 2 s after start.
+    args.extend(["--set".into(), "sim.hang_after_s=2.0".into()]);
+    let mut child = Command::new(COMPASSD)
+        .args(&args)
+        .env("NOTIFY_SOCKET", &notify)
+        .env("WATCHDOG_USEC", "200000")
+        .env_remove("WATCHDOG_PID")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let before = messages(&sock, Duration::from_millis(1500));
+    let after_hang = {
+        // Let the hang start and any ping in flight arrive.
+        std::thread::sleep(Duration::from_millis(1000));
+        let _ = messages(&sock, Duration::from_millis(200));
+        messages(&sock, Duration::from_millis(1000))
+    };
+    let _ = child.kill();
+    let _ = child.wait();
+
+    assert_eq!(
+        before.first().map(String::as_str),
+        Some("READY=1\n"),
+        "{before:?}"
+    );
+    let pings = before.iter().filter(|m| m.contains("WATCHDOG=1")).count();
+    // Every 100 ms (half of 200 ms) while the loop runs: about 14 in 1.4 s.
+    assert!(pings >= 8, "{pings} pings before the hang: {before:?}");
+    assert!(
+        before
+            .iter()
+            .any(|m| m.starts_with("STATUS=heading ") && m.contains(" Hz, ")),
+        "{before:?}"
+    );
+    // Hung: STATUS goes on (the daemon is alive), the pings stop, so
+    // systemd's WatchdogSec trips and restarts the service.
+    assert!(!after_hang.is_empty(), "no status after the hang");
+    assert!(
+        after_hang.iter().all(|m| !m.contains("WATCHDOG=1")),
+        "pinged while hung: {after_hang:?}"
+    );
+}
