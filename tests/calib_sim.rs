@@ -311,6 +311,7 @@ fn calibration_on_the_simulator_against_truth() {
         &[&uncalibrated(true), &uncalibrated(false)],
     );
     let as_is = calibrate(CalMode::Level, Gates::default(), &first[0]);
+    let (as_is_res, as_is_cal) = accepted(&as_is, "level, first turn, as configured");
     let pass1 = calibrate(CalMode::Level, Gates::default(), &first[1]);
     let (pass1_res, pass1_cal) = accepted(&pass1, "level, first turn, turn compensation off");
 
@@ -368,6 +369,7 @@ fn calibration_on_the_simulator_against_truth() {
             &with_iron(pass2_cal),
             &with_iron(three_cal),
             &with_iron(sea2_cal),
+            &with_iron(as_is_cal),
         ],
     );
     let tilted_eval = run_cores(
@@ -388,21 +390,19 @@ fn calibration_on_the_simulator_against_truth() {
     let tilted_pass2 = heading_error(&tilted_eval[1]);
     let tilted_three = heading_error(&tilted_eval[2]);
     let level_sea2 = heading_error(&level_eval[4]);
+    let level_as_is = heading_error(&level_eval[5]);
     let tilted_sea2 = heading_error(&tilted_eval[3]);
 
     let level_turn = "level turn";
     let tilted_turn = "turn, +-15 deg roll and pitch";
-    match &as_is {
-        Ok(r) => table.accepted(
-            "level, 1st turn, uncalibrated core as configured",
-            "-",
-            r,
-            &r.iron.unwrap(),
-            (f64::NAN, f64::NAN),
-            level_true,
-        ),
-        Err(e) => table.refused("level, 1st turn, uncalibrated core as configured", e),
-    }
+    table.accepted(
+        "level, 1st turn, uncalibrated core as configured (turn compensation from GPS course rate)",
+        level_turn,
+        &as_is_res,
+        &as_is_cal,
+        level_as_is,
+        level_true,
+    );
     table.accepted(
         "level, 1st turn, turn compensation off",
         level_turn,
@@ -483,20 +483,19 @@ fn calibration_on_the_simulator_against_truth() {
     assert!(level_true.0 < 0.3, "{level_true:?}");
     assert!(tilted_true.0 < 0.3, "{tilted_true:?}");
 
-    // 1. Uncalibrated, the core does not apply turn compensation (the
-    //    rate of an uncalibrated heading is not the turn rate), and the
-    //    session judges the turn rate by its own fit's headings: one pass
-    //    as configured is accepted, the same fit as with compensation off.
-    let r = as_is.as_ref().expect("level as configured accepted");
-    let iron = r.iron.expect("an iron calibration");
-    for k in 0..3 {
-        assert!(
-            (iron.offset_ut[k] - pass1_cal.offset_ut[k]).abs() < 1e-9,
-            "{iron:?} vs {pass1_cal:?}"
-        );
-    }
-    let rate = r.quality.turn_rate_deg_s.expect("turn rate judged");
+    // 1. Uncalibrated, the core takes the turn rate for its turn
+    //    compensation from the GPS course (the uncalibrated heading's rate is
+    //    not the turn rate), and the session judges the turn rate by its own
+    //    fit's headings: one level turn as configured meets the target.
+    let rate = as_is_res.quality.turn_rate_deg_s.expect("turn rate judged");
     assert!((rate - TURN_RATE_DPS).abs() < 0.5, "turn rate {rate}");
+    let (_, db0, dw0) = parameter_error(CalMode::Level, &as_is_cal);
+    assert!(db0 < 0.15 && dw0 < 0.01, "{db0} {dw0}");
+    assert!(level_as_is.0 < 0.3, "target: {level_as_is:?}");
+    assert!(
+        (level_as_is.0 - level_true.0).abs() < 0.05,
+        "{level_as_is:?} vs {level_true:?}"
+    );
 
     // 2. Turn compensation off: the apparent heel of the turn,
     //    atan(v w / g), tips the levelled samples and the fit puts

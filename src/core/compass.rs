@@ -238,6 +238,9 @@ struct SpeedState {
     sog_mps: f64,
     t_s: f64,
     accel_mps2: f64,
+    /// Course over ground and its smoothed rate, degrees and degrees per second.
+    cog_deg: Option<f64>,
+    cog_rate_dps: Option<f64>,
 }
 
 /// The compass state machine.
@@ -371,10 +374,27 @@ impl Compass {
             }
             _ => 0.0,
         };
+        // Course rate: independent of the magnetometer, so it can drive the
+        // turn compensation before the compass is calibrated. Course is
+        // meaningless when nearly stopped.
+        let cog_rate_dps = match (self.speed, aid.cog_deg) {
+            (Some(s), Some(c)) if aid.sog_mps > 0.5 && now_s > s.t_s && now_s - s.t_s < 5.0 => {
+                s.cog_deg.map(|c0| {
+                    let inst = wrap180(c - c0) / (now_s - s.t_s);
+                    match s.cog_rate_dps {
+                        Some(r) => r + alpha(now_s - s.t_s, 1.0) * (inst - r),
+                        None => inst,
+                    }
+                })
+            }
+            _ => None,
+        };
         self.speed = Some(SpeedState {
             sog_mps: aid.sog_mps,
             t_s: now_s,
             accel_mps2: accel,
+            cog_deg: aid.cog_deg.filter(|c| c.is_finite()),
+            cog_rate_dps,
         });
     }
 
@@ -462,13 +482,14 @@ impl Compass {
     fn turn_corrected(&mut self, raw: Tilt, now_s: f64) -> Tilt {
         let m = self.cfg.motion;
         // Uncalibrated, the heading's rate is not the turn rate (hard iron
-        // can exceed the horizontal field): no correction from it.
-        let calibrated = self.cfg.iron.is_some();
-        let target = match (
-            m.turn_compensation && calibrated,
-            self.speed_now(now_s),
-            self.turn_rate.rate_dps(),
-        ) {
+        // can exceed the horizontal field): the course rate stands in.
+        let speed = self.speed_now(now_s);
+        let rate = if self.cfg.iron.is_some() {
+            self.turn_rate.rate_dps()
+        } else {
+            speed.and_then(|s| s.cog_rate_dps)
+        };
+        let target = match (m.turn_compensation, speed, rate) {
             (true, Some(s), Some(w_dps)) => (
                 s.accel_mps2 / STANDARD_GRAVITY,
                 s.sog_mps * w_dps.to_radians() / STANDARD_GRAVITY,
