@@ -107,7 +107,8 @@ fn main() {
                 if v["class"] != "ATT" {
                     continue;
                 }
-                if let Some(t) = v["time_unix"].as_f64() {
+                // Client-side age of the report, from its millisecond time stamp.
+                if let Some(t) = v["time"].as_str().and_then(parse_iso_ms) {
                     if let Ok(mut l) = lat.lock() {
                         l.push(now - t);
                     }
@@ -143,7 +144,16 @@ fn main() {
     for t in threads {
         let _ = t.join();
     }
+    if let Some(rest) = deadline.checked_duration_since(Instant::now()) {
+        std::thread::sleep(rest);
+    }
     let cpu1 = proc_cpu_ticks(pid).unwrap_or(0);
+    let status = UnixStream::connect(&sock).ok().and_then(|mut s| {
+        s.write_all(b"{\"cmd\":\"status\"}\n").ok()?;
+        let mut line = String::new();
+        BufReader::new(s).read_line(&mut line).ok()?;
+        serde_json::from_str::<serde_json::Value>(&line).ok()
+    });
     let wall = t0.elapsed().as_secs_f64();
     let hwm = proc_hwm_kb(pid).unwrap_or(0);
     unsafe_kill(pid);
@@ -170,13 +180,30 @@ fn main() {
     println!("CPU: {cpu_pct:.2} % of one core (measured over {wall:.1} s)");
     println!("peak RSS (VmHWM): {:.1} MB", hwm as f64 / 1024.0);
     println!(
-        "latency sample->client: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} samples)",
+        "latency sample->client (client clock against 1 ms time stamps): p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms ({} samples)",
         pct(0.5),
         pct(0.99),
         pct(1.0),
         l.len()
     );
+    if let Some(st) = status {
+        let so = &st["outputs"]["socket"];
+        println!(
+            "daemon STATUS socket latency, sample to socket write, ms: {}",
+            so["latency_ms"]
+        );
+        println!(
+            "daemon STATUS socket: dropped {}, clients {}",
+            so["dropped"], so["clients"]
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Seconds since the UNIX epoch of "2026-12-14T05:00:00.123Z".
+fn parse_iso_ms(s: &str) -> Option<f64> {
+    let t = time::OffsetDateTime::parse(s, &time::format_description::well_known::Rfc3339).ok()?;
+    Some(t.unix_timestamp_nanos() as f64 / 1e9)
 }
 
 fn unsafe_kill(pid: u32) {

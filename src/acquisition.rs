@@ -109,6 +109,9 @@ pub struct Published {
     pub unix_s: f64,
     /// When the report left the core, for latency measurement.
     pub produced: Instant,
+    /// The report's socket lines (`ATT`, then `SIM` if any), made once and
+    /// shared by every watcher.
+    pub lines: std::sync::OnceLock<String>,
 }
 
 /// Changes the daemon sends to the core while it runs.
@@ -259,6 +262,7 @@ pub fn spawn(
                             att,
                             truth,
                             produced: Instant::now(),
+                            lines: std::sync::OnceLock::new(),
                         };
                         // No receivers is fine; never blocks.
                         let _ = tx.send(Arc::new(p));

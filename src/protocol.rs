@@ -294,6 +294,19 @@ pub struct SocketStatus {
     /// Reports lost by slow watchers.
     pub dropped: u64,
     pub bad_requests: u64,
+    /// Sample-to-socket-write latency over the last writes to watchers,
+    /// milliseconds (absent before the first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_ms: Option<LatencyStatus>,
+}
+
+/// Latency percentiles, milliseconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct LatencyStatus {
+    pub samples: u64,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
 }
 
 /// One NMEA sink.

@@ -112,8 +112,10 @@ pub fn run(
     opts: RunOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), DaemonError> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+    // One thread is plenty for the publishers (the sensor loop and the
+    // serial sink have their own threads) and avoids cross-thread wake-ups:
+    // measured 2.7 % -> see docs/performance.md.
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .thread_name("compassd-rt")
         .build()
@@ -281,6 +283,7 @@ pub async fn serve(
         }),
         admin_gid,
         admin_group: cfg.socket.admin_group.clone(),
+        latency: Arc::new(status::LatencyRing::default()),
     });
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut tasks = tokio::task::JoinSet::new();

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
+use std::time::Instant;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::unix::OwnedWriteHalf;
@@ -266,7 +267,7 @@ struct Connection<'a> {
     cred: Option<PeerCred>,
     rd: tokio::net::unix::OwnedReadHalf,
     /// The client's bounded queue, drained by its writer task.
-    out: mpsc::Sender<String>,
+    out: mpsc::Sender<(String, Option<Instant>)>,
     pending: Vec<u8>,
     watch: Option<Watch>,
 }
@@ -275,11 +276,12 @@ struct Connection<'a> {
 /// away or the daemon stops.
 async fn writer(
     mut wr: OwnedWriteHalf,
-    mut rx: mpsc::Receiver<String>,
+    mut rx: mpsc::Receiver<(String, Option<Instant>)>,
+    latency: Arc<super::status::LatencyRing>,
     mut shutdown: watch::Receiver<bool>,
 ) {
     loop {
-        let line = tokio::select! {
+        let (line, produced) = tokio::select! {
             _ = stopped(&mut shutdown) => return,
             l = rx.recv() => match l {
                 Some(l) => l,
@@ -291,6 +293,11 @@ async fn writer(
             r = wr.write_all(line.as_bytes()) => {
                 if r.is_err() {
                     return;
+                }
+                // Sample to socket write: from the core's report to the
+                // kernel taking the bytes.
+                if let Some(t) = produced {
+                    latency.record(t.elapsed());
                 }
             }
         }
@@ -319,7 +326,7 @@ impl<'a> Connection<'a> {
         }
         let (rd, wr) = stream.into_split();
         let (out, rx) = mpsc::channel(CLIENT_QUEUE_LINES);
-        let writer = tokio::spawn(writer(wr, rx, shutdown.clone()));
+        let writer = tokio::spawn(writer(wr, rx, ctx.shared.latency.clone(), shutdown.clone()));
         let conn = Connection {
             ctx,
             cred,
@@ -388,7 +395,7 @@ impl<'a> Connection<'a> {
     async fn write(&mut self, line: &str, shutdown: &mut watch::Receiver<bool>) -> bool {
         tokio::select! {
             _ = stopped(shutdown) => false,
-            r = self.out.send(line.to_string()) => r.is_ok(),
+            r = self.out.send((line.to_string(), None)) => r.is_ok(),
         }
     }
 
@@ -401,11 +408,17 @@ impl<'a> Connection<'a> {
         if !w.decimator.pass(p.att.t_s) {
             return true;
         }
-        let mut lines = Reply::Att(Att::from_published(p)).to_line();
-        if let Some(t) = &p.truth {
-            lines.push_str(&Reply::Sim(Sim::from_truth(p.att.seq, t, p.unix_s)).to_line());
-        }
-        match self.out.try_send(lines) {
+        let lines = p
+            .lines
+            .get_or_init(|| {
+                let mut lines = Reply::Att(Att::from_published(p)).to_line();
+                if let Some(t) = &p.truth {
+                    lines.push_str(&Reply::Sim(Sim::from_truth(p.att.seq, t, p.unix_s)).to_line());
+                }
+                lines
+            })
+            .clone();
+        match self.out.try_send((lines, Some(p.produced))) {
             Ok(()) => true,
             Err(mpsc::error::TrySendError::Full(_)) => {
                 self.ctx.counters.dropped.fetch_add(1, Ordering::Relaxed);

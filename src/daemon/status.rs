@@ -39,6 +39,38 @@ impl PublisherCounters {
     }
 }
 
+/// The last few thousand sample-to-socket-write latencies, for `STATUS`.
+#[derive(Debug, Default)]
+pub struct LatencyRing {
+    us: Mutex<(Vec<u32>, usize)>,
+}
+
+impl LatencyRing {
+    const LEN: usize = 4096;
+    pub fn record(&self, d: std::time::Duration) {
+        let v = d.as_micros().min(u32::MAX as u128) as u32;
+        if let Ok(mut g) = self.us.lock() {
+            let (buf, next) = &mut *g;
+            if buf.len() < Self::LEN {
+                buf.push(v);
+            } else {
+                buf[*next] = v;
+            }
+            *next = (*next + 1) % Self::LEN;
+        }
+    }
+    /// (count, p50, p99, max) in milliseconds.
+    pub fn summary(&self) -> Option<(usize, f64, f64, f64)> {
+        let mut v = self.us.lock().ok()?.0.clone();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_unstable();
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] as f64 / 1000.0;
+        Some((v.len(), at(0.5), at(0.99), at(1.0)))
+    }
+}
+
 /// The Unix socket server's counters.
 #[derive(Debug, Default)]
 pub struct SocketCounters {
@@ -123,6 +155,8 @@ pub struct Shared {
     /// Group id allowed to change state, besides root.
     pub admin_gid: Option<u32>,
     pub admin_group: Option<String>,
+    /// Sample-to-socket-write latencies of watch streams.
+    pub latency: Arc<LatencyRing>,
 }
 
 impl Shared {
@@ -201,6 +235,14 @@ impl Shared {
                     refused: self.socket.refused.load(Ordering::Relaxed),
                     dropped: socket_dropped,
                     bad_requests: self.socket.bad_requests.load(Ordering::Relaxed),
+                    latency_ms: self.latency.summary().map(|(n, p50, p99, max)| {
+                        crate::protocol::LatencyStatus {
+                            samples: n as u64,
+                            p50,
+                            p99,
+                            max,
+                        }
+                    }),
                 },
                 nmea: sinks,
                 publishers,
