@@ -120,6 +120,12 @@ pub struct MotionConfig {
     /// 8 s roll is a 0.7 degree roll error, about 1.5 degrees of heading at
     /// dip 65).
     pub tilt_lag_compensation: bool,
+    /// Relative 1-sigma uncertainty of `tilt_sensor_tau_s` (0.1: 10 %). The
+    /// lead term leaves this fraction of the lag error, `tau` times the tilt
+    /// rate, in the tilt; `heading_sigma` carries it. An electrolytic
+    /// sensor's fluid thickens in the cold, so one configured tau is rarely
+    /// better than 10 %.
+    pub tilt_sensor_tau_uncertainty: f64,
     /// A speed older than this is not used, s.
     pub speed_max_age_s: f64,
     /// Rate of turn above which the vehicle is `dynamic`, degrees per second.
@@ -140,6 +146,7 @@ impl Default for MotionConfig {
             turn_compensation: true,
             tilt_sensor_tau_s: 0.0,
             tilt_lag_compensation: true,
+            tilt_sensor_tau_uncertainty: 0.1,
             speed_max_age_s: 5.0,
             dynamic_rot_dps: 1.0,
             dynamic_tilt_rate_dps: 15.0,
@@ -240,6 +247,105 @@ struct SpeedState {
     accel_mps2: f64,
 }
 
+/// Heading and rate of turn tracked together for the turn correction (a
+/// two-state Kalman filter, constant rate between samples).
+///
+/// Why not the rate of the corrected heading: the correction tips the tilt,
+/// the tilt moves the heading, and the heading's rate sets the correction.
+/// That loop has a gain of `tan(dip) v / g` seconds over the smoothing time
+/// (0.7 s at dip 66 and 6 knots): a 1 s smoothing amplifies heading noise
+/// threefold near north and south, and at dip 80 or twice the speed it
+/// diverges. Here the measurement is the heading with the correction taken
+/// back out, modelled as `h - J w` with `J` the heading change per unit of
+/// assumed rate: the correction no longer feeds the rate, and the jump a
+/// sudden turn makes in the uncorrected heading (`J` times the new rate)
+/// is itself evidence of the rate.
+#[derive(Debug, Clone, Copy)]
+struct TurnTracker {
+    heading_deg: f64,
+    rate_dps: f64,
+    /// Covariance of (heading deg, rate deg/s).
+    p: [[f64; 2]; 2],
+    t_s: f64,
+}
+
+impl TurnTracker {
+    /// Innovations beyond this many standard deviations are taken as the
+    /// start or end of a turn.
+    const GATE_SIGMAS: f64 = 3.0;
+    /// The largest change of rate a single jump may be taken for, deg/s.
+    const MAX_RATE_STEP_DPS: f64 = 10.0;
+
+    /// One step at `now_s`: `heading_for(w)` is the heading the sample
+    /// gives when the correction for rate `w` is applied (the same for any
+    /// `w` when nothing is corrected); `sigma_deg` is the heading's 1-sigma
+    /// noise; `tau_s` the response time to a gradual change of rate.
+    fn update(
+        state: Option<Self>,
+        now_s: f64,
+        tau_s: f64,
+        sigma_deg: f64,
+        heading_for: impl Fn(f64) -> Option<f64>,
+    ) -> Option<Self> {
+        let r = sigma_deg.max(0.01).powi(2);
+        // White rate acceleration of spectral density q: with this q the
+        // filter follows a ramp of rate within about `tau_s`.
+        let q = r / tau_s.max(0.05).powi(3);
+        let mut s = match state {
+            Some(s) if now_s > s.t_s && now_s - s.t_s < 2.0 => s,
+            Some(s) if now_s <= s.t_s => return Some(s),
+            _ => {
+                let h = heading_for(0.0)?;
+                return Some(TurnTracker {
+                    heading_deg: h,
+                    rate_dps: 0.0,
+                    p: [[r, 0.0], [0.0, 9.0]],
+                    t_s: now_s,
+                });
+            }
+        };
+        let dt = now_s - s.t_s;
+        // Predict: constant rate.
+        s.heading_deg = wrap360(s.heading_deg + s.rate_dps * dt);
+        let p = s.p;
+        let p00 = p[0][0] + 2.0 * dt * p[0][1] + dt * dt * p[1][1] + q * dt.powi(3) / 3.0;
+        let p01 = p[0][1] + dt * p[1][1] + q * dt * dt / 2.0;
+        let mut p11 = p[1][1] + q * dt;
+        s.t_s = now_s;
+        let (Some(hw), Some(hw1)) = (heading_for(s.rate_dps), heading_for(s.rate_dps + 1.0))
+        else {
+            s.p = [[p00, p01], [p01, p11]];
+            return Some(s);
+        };
+        // Measurement: the sample's heading with the correction for the
+        // predicted rate, h + J (w_pred - w); H = [1, -J].
+        let j = wrap180(hw1 - hw);
+        let innov = wrap180(hw - s.heading_deg);
+        let gains = |p11: f64| {
+            let ph0 = p00 - j * p01;
+            let ph1 = p01 - j * p11;
+            let sv = ph0 - j * ph1 + r;
+            (ph0, ph1, sv)
+        };
+        let (mut ph0, mut ph1, mut sv) = gains(p11);
+        if innov * innov > Self::GATE_SIGMAS.powi(2) * sv {
+            // The heading cannot jump, the rate can: a jump this large is a
+            // change of rate of up to innov / J (a turn starting or ending).
+            let step = (innov / j.abs().max(1e-9)).min(Self::MAX_RATE_STEP_DPS);
+            p11 += step * step;
+            (ph0, ph1, sv) = gains(p11);
+        }
+        let (k0, k1) = (ph0 / sv, ph1 / sv);
+        s.heading_deg = wrap360(s.heading_deg + k0 * innov);
+        s.rate_dps += k1 * innov;
+        s.p = [
+            [p00 - k0 * ph0, p01 - k0 * ph1],
+            [p01 - k1 * ph0, p11 - k1 * ph1],
+        ];
+        Some(s)
+    }
+}
+
 /// The compass state machine.
 #[derive(Debug, Clone)]
 pub struct Compass {
@@ -260,7 +366,7 @@ pub struct Compass {
     lead_prev: Option<(f64, f64, f64)>,
     damper: HeadingDamper,
     rot: RateOfTurn,
-    turn_rate: RateOfTurn,
+    turn_rate: Option<TurnTracker>,
     field_avg: LowPass,
     dip_avg: LowPass,
     seq: u64,
@@ -291,7 +397,7 @@ impl Compass {
             lead_prev: None,
             damper: HeadingDamper::new(cfg.damping_tau_s),
             rot: RateOfTurn::new(cfg.rot_tau_s),
-            turn_rate: RateOfTurn::new(cfg.motion.rate_tau_s),
+            turn_rate: None,
             field_avg: LowPass::new(cfg.disturbance.tau_s),
             dip_avg: LowPass::new(cfg.disturbance.tau_s),
             seq: 0,
@@ -464,7 +570,7 @@ impl Compass {
         let target = match (
             m.turn_compensation,
             self.speed_now(now_s),
-            self.turn_rate.rate_dps(),
+            self.turn_rate.map(|t| t.rate_dps),
         ) {
             (true, Some(s), Some(w_dps)) => (
                 s.accel_mps2 / STANDARD_GRAVITY,
@@ -596,12 +702,65 @@ impl Compass {
 
         // Rate of turn from the undamped heading; dynamics.
         let rot_dpm = self.rot.update(compass, now_s);
-        self.turn_rate.update(compass, now_s);
         let rot_dps = rot_dpm.unwrap_or(0.0) / 60.0;
-        if rot_dps.abs() > self.cfg.motion.dynamic_rot_dps
-            || tilt_rate_dps > self.cfg.motion.dynamic_tilt_rate_dps
-        {
+        let motion = self.cfg.motion;
+        if rot_dps.abs() > motion.dynamic_rot_dps || tilt_rate_dps > motion.dynamic_tilt_rate_dps {
             flags.dynamic = true;
+        }
+        let speed = self.speed_now(now_s);
+
+        // Static uncertainty: sensor, calibration, tilt sensor and what is
+        // left of its lag. The lag error is tau times the tilt rate; the
+        // lead term removes it only as well as tau is known. Without the
+        // lead term all of it stays.
+        let lag_residual_s = if motion.tilt_lag_compensation {
+            motion.tilt_sensor_tau_uncertainty.abs() * motion.tilt_sensor_tau_s
+        } else {
+            motion.tilt_sensor_tau_s
+        };
+        let base_tilt_sigma = if flags.tilt_stale {
+            // Levelled blind: the tilt may be anything a vehicle does.
+            self.cfg.tilt_sigma_deg.max(2.0)
+        } else {
+            self.cfg
+                .tilt_sigma_deg
+                .hypot(lag_residual_s * tilt_rate_dps)
+        };
+        let calibration_residual_ut = self.cfg.iron.map(|c| c.residual_ut).unwrap_or(0.0);
+        let static_sigma_deg = heading_sigma_deg(&SigmaInputs {
+            horizontal_ut: horizontal,
+            dip_deg,
+            heading_deg: compass,
+            field_sigma_ut: self.cfg.field_sigma_ut,
+            calibration_residual_ut,
+            pitch_sigma_deg: base_tilt_sigma,
+            roll_sigma_deg: base_tilt_sigma,
+            extra_deg: 0.0,
+        });
+
+        // The rate for the turn correction.
+        if !flags.heading_invalid && !flags.tilt_stale {
+            // The heading as a function of the rate the correction assumes,
+            // from the specific force with the applied correction put back.
+            let kin = self.kin_corr;
+            let f_uncorrected = accel_at_rest(tilt) + Vector3::new(kin.0, kin.1, 0.0);
+            let (accel_g, speed_mps) = match speed {
+                Some(s) if motion.turn_compensation => (s.accel_mps2 / STANDARD_GRAVITY, s.sog_mps),
+                _ => (0.0, 0.0),
+            };
+            let heading_for = |w_dps: f64| {
+                let lateral_g = speed_mps * w_dps.to_radians() / STANDARD_GRAVITY;
+                let t = from_accel(&(f_uncorrected - Vector3::new(accel_g, lateral_g, 0.0))).ok()?;
+                let (x, y) = tilt_compensate(&m, t.pitch_rad, t.roll_rad);
+                heading_deg(x, y)
+            };
+            self.turn_rate = TurnTracker::update(
+                self.turn_rate,
+                now_s,
+                motion.rate_tau_s,
+                static_sigma_deg,
+                heading_for,
+            );
         }
 
         // Disturbance: averaged field and dip against the expected ones.
@@ -669,34 +828,56 @@ impl Compass {
         };
 
         // Uncertainty from live quantities.
-        let mut tilt_sigma = self.cfg.tilt_sigma_deg;
+        let mut pitch_sigma = base_tilt_sigma;
+        let mut roll_sigma = base_tilt_sigma;
         let mut extra = disturbance_extra_deg;
-        if flags.tilt_stale {
-            tilt_sigma = tilt_sigma.max(2.0);
+        // A turn tips the apparent vertical to the side by atan(v w / g).
+        let compensated = motion.turn_compensation && speed.is_some();
+        let v = speed
+            .map(|s| s.sog_mps)
+            .unwrap_or(motion.assumed_speed_mps);
+        let false_roll_deg = (v * rot_dps.to_radians() / STANDARD_GRAVITY)
+            .atan()
+            .to_degrees()
+            .abs();
+        if compensated {
+            // Corrected from speed over ground, what is left is the error of
+            // v w: speed over ground is not speed through the water in a
+            // current (0.5 kn on 6 kn is 8 %), and the rate of turn is an
+            // estimate. A tenth of the effect, on the roll.
+            roll_sigma = roll_sigma.hypot(0.1 * false_roll_deg);
+        } else {
+            // Uncorrected, all of it; and with no speed known the speed is a
+            // guess and its changes (a boat slows in a turn) tip the pitch
+            // alike, so both axes carry it.
+            roll_sigma = roll_sigma.hypot(false_roll_deg);
+            pitch_sigma = pitch_sigma.hypot(false_roll_deg);
         }
-        if flags.dynamic {
-            let compensated = self.cfg.motion.turn_compensation && self.speed_now(now_s).is_some();
-            let v = self
-                .speed_now(now_s)
-                .map(|s| s.sog_mps)
-                .unwrap_or(self.cfg.motion.assumed_speed_mps);
-            let false_tilt_deg = (v * rot_dps.to_radians() / STANDARD_GRAVITY)
-                .atan()
-                .to_degrees()
-                .abs();
-            // Compensated: what is left is the error of the correction (about a fifth).
-            let residual = if compensated { 0.2 } else { 1.0 };
-            tilt_sigma = tilt_sigma.hypot(residual * false_tilt_deg + 0.05 * tilt_rate_dps);
-            extra = extra.hypot(0.0);
+        if let (Some(exp), Some(iron)) = (self.cfg.expected_field, self.cfg.iron) {
+            // A field strength off the expected one without a disturbance
+            // alarm is most likely the bridge sensitivity drifting with
+            // temperature (-0.27 %/degC for the HMC1021/22; set/reset does not
+            // remove it). Axes that drift together leave Earth's field
+            // direction alone but scale the hard iron the calibration
+            // subtracts: a residual of (s - 1) W b, whose heading error at
+            // this heading is computed exactly.
+            let scale_dev = field_avg / exp.total_ut - 1.0;
+            if scale_dev.is_finite() && exp.total_ut > 0.0 {
+                let r = scale_dev * (iron.matrix * iron.offset_ut);
+                let (xh, yh) = tilt_compensate(&(m - r), tilt.pitch_rad, tilt.roll_rad);
+                if let Some(h) = heading_deg(xh, yh) {
+                    extra = extra.hypot(wrap180(h - compass));
+                }
+            }
         }
         let heading_sigma_deg = heading_sigma_deg(&SigmaInputs {
             horizontal_ut: horizontal,
             dip_deg,
             heading_deg: compass,
             field_sigma_ut: self.cfg.field_sigma_ut,
-            calibration_residual_ut: self.cfg.iron.map(|c| c.residual_ut).unwrap_or(0.0),
-            pitch_sigma_deg: tilt_sigma,
-            roll_sigma_deg: tilt_sigma,
+            calibration_residual_ut,
+            pitch_sigma_deg: pitch_sigma,
+            roll_sigma_deg: roll_sigma,
             extra_deg: extra,
         });
 
