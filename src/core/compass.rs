@@ -134,9 +134,9 @@ pub struct MotionConfig {
     pub dynamic_tilt_rate_dps: f64,
     /// Speed assumed for the uncertainty when none is known, m/s.
     pub assumed_speed_mps: f64,
-    /// Smoothing of the rate of turn used for the correction, s. It closes a
-    /// loop (the corrected tilt moves the heading, whose rate feeds the
-    /// correction), so it must be slow enough to keep the loop gain small.
+    /// Response time of the rate of turn used for the correction to a
+    /// gradual change of rate, s (a sudden one, a turn starting or ending,
+    /// shows as a jump of the uncorrected heading and is taken at once).
     pub rate_tau_s: f64,
 }
 
@@ -253,13 +253,13 @@ struct SpeedState {
 /// Why not the rate of the corrected heading: the correction tips the tilt,
 /// the tilt moves the heading, and the heading's rate sets the correction.
 /// That loop has a gain of `tan(dip) v / g` seconds over the smoothing time
-/// (0.7 s at dip 66 and 6 knots): a 1 s smoothing amplifies heading noise
-/// threefold near north and south, and at dip 80 or twice the speed it
-/// diverges. Here the measurement is the heading with the correction taken
-/// back out, modelled as `h - J w` with `J` the heading change per unit of
-/// assumed rate: the correction no longer feeds the rate, and the jump a
-/// sudden turn makes in the uncorrected heading (`J` times the new rate)
-/// is itself evidence of the rate.
+/// (0.7 s at dip 66 and 6 knots), positive on northerly headings: a 1 s
+/// smoothing amplifies heading noise threefold there, and at dip 80 or
+/// twice the speed the loop diverges. Here the measurement is the heading
+/// with the correction taken back out, modelled as `h - J w` with `J` the
+/// heading change per unit of assumed rate: the correction no longer feeds
+/// the rate, and the jump a sudden turn makes in the uncorrected heading
+/// (`J` times the new rate) is itself evidence of the rate.
 #[derive(Debug, Clone, Copy)]
 struct TurnTracker {
     heading_deg: f64,
@@ -267,6 +267,10 @@ struct TurnTracker {
     /// Covariance of (heading deg, rate deg/s).
     p: [[f64; 2]; 2],
     t_s: f64,
+    /// When an innovation was last taken for a change of rate.
+    jump_t_s: f64,
+    /// Mean square of the other innovations, deg^2.
+    innov_ms: f64,
 }
 
 impl TurnTracker {
@@ -275,6 +279,12 @@ impl TurnTracker {
     const GATE_SIGMAS: f64 = 3.0;
     /// The largest change of rate a single jump may be taken for, deg/s.
     const MAX_RATE_STEP_DPS: f64 = 10.0;
+    /// Gradual change of rate per response time (1-sigma), deg/s.
+    const DRIFT_DPS: f64 = 0.25;
+    /// Averaging time of the innovations' mean square, s.
+    const NOISE_TAU_S: f64 = 10.0;
+    /// A rate beyond this is an estimate gone wrong, deg/s.
+    const MAX_RATE_DPS: f64 = 60.0;
 
     /// One step at `now_s`: `heading_for(w)` is the heading the sample
     /// gives when the correction for rate `w` is applied (the same for any
@@ -287,10 +297,11 @@ impl TurnTracker {
         sigma_deg: f64,
         heading_for: impl Fn(f64) -> Option<f64>,
     ) -> Option<Self> {
-        let r = sigma_deg.max(0.01).powi(2);
-        // White rate acceleration of spectral density q: with this q the
-        // filter follows a ramp of rate within about `tau_s`.
-        let q = r / tau_s.max(0.05).powi(3);
+        let r_model = sigma_deg.max(0.01).powi(2);
+        // White rate acceleration: the rate may wander by DRIFT_DPS in
+        // `tau_s` without a jump. Fixed, not scaled with the noise, so that a
+        // noisier heading makes a slower rate, not a noisier correction.
+        let q = Self::DRIFT_DPS.powi(2) / tau_s.max(0.05);
         let mut s = match state {
             Some(s) if now_s > s.t_s && now_s - s.t_s < 2.0 => s,
             Some(s) if now_s <= s.t_s => return Some(s),
@@ -299,12 +310,19 @@ impl TurnTracker {
                 return Some(TurnTracker {
                     heading_deg: h,
                     rate_dps: 0.0,
-                    p: [[r, 0.0], [0.0, 9.0]],
+                    p: [[r_model, 0.0], [0.0, 9.0]],
                     t_s: now_s,
+                    jump_t_s: f64::NEG_INFINITY,
+                    innov_ms: r_model,
                 });
             }
         };
         let dt = now_s - s.t_s;
+        // The heading noise is what the error model says or what the
+        // innovations show, whichever is larger: a heading far noisier than
+        // modelled (a tilt sensor's lag left in, a magnet's field leaking
+        // through the roll) must slow the rate down, not shake it.
+        let r = r_model.max(s.innov_ms);
         // Predict: constant rate.
         s.heading_deg = wrap360(s.heading_deg + s.rate_dps * dt);
         let p = s.p;
@@ -312,8 +330,7 @@ impl TurnTracker {
         let p01 = p[0][1] + dt * p[1][1] + q * dt * dt / 2.0;
         let mut p11 = p[1][1] + q * dt;
         s.t_s = now_s;
-        let (Some(hw), Some(hw1)) = (heading_for(s.rate_dps), heading_for(s.rate_dps + 1.0))
-        else {
+        let (Some(hw), Some(hw1)) = (heading_for(s.rate_dps), heading_for(s.rate_dps + 1.0)) else {
             s.p = [[p00, p01], [p01, p11]];
             return Some(s);
         };
@@ -328,16 +345,29 @@ impl TurnTracker {
             (ph0, ph1, sv)
         };
         let (mut ph0, mut ph1, mut sv) = gains(p11);
-        if innov * innov > Self::GATE_SIGMAS.powi(2) * sv {
+        let jump = innov * innov > Self::GATE_SIGMAS.powi(2) * sv;
+        if !jump {
+            s.innov_ms += alpha(dt, Self::NOISE_TAU_S) * (innov * innov - s.innov_ms);
+        }
+        if jump && now_s - s.jump_t_s >= tau_s {
             // The heading cannot jump, the rate can: a jump this large is a
             // change of rate of up to innov / J (a turn starting or ending).
-            let step = (innov / j.abs().max(1e-9)).min(Self::MAX_RATE_STEP_DPS);
+            // Not again within the response time: jumps in a row are noise
+            // the measurement model does not know (a magnet's field leaking
+            // through the roll), and taking each for a new rate would run
+            // the rate away.
+            s.jump_t_s = now_s;
+            let step = (innov.abs() / j.abs().max(1e-9)).min(Self::MAX_RATE_STEP_DPS);
             p11 += step * step;
             (ph0, ph1, sv) = gains(p11);
         }
         let (k0, k1) = (ph0 / sv, ph1 / sv);
         s.heading_deg = wrap360(s.heading_deg + k0 * innov);
         s.rate_dps += k1 * innov;
+        if !s.rate_dps.is_finite() || s.rate_dps.abs() > Self::MAX_RATE_DPS {
+            // No vehicle this compass serves turns like that: start again.
+            return None;
+        }
         s.p = [
             [p00 - k0 * ph0, p01 - k0 * ph1],
             [p01 - k1 * ph0, p11 - k1 * ph1],
@@ -570,7 +600,10 @@ impl Compass {
         let target = match (
             m.turn_compensation,
             self.speed_now(now_s),
-            self.turn_rate.map(|t| t.rate_dps),
+            // A rate not refreshed for a second (no valid heading) is not used.
+            self.turn_rate
+                .filter(|t| now_s - t.t_s <= 1.0)
+                .map(|t| t.rate_dps),
         ) {
             (true, Some(s), Some(w_dps)) => (
                 s.accel_mps2 / STANDARD_GRAVITY,
@@ -738,31 +771,6 @@ impl Compass {
             extra_deg: 0.0,
         });
 
-        // The rate for the turn correction.
-        if !flags.heading_invalid && !flags.tilt_stale {
-            // The heading as a function of the rate the correction assumes,
-            // from the specific force with the applied correction put back.
-            let kin = self.kin_corr;
-            let f_uncorrected = accel_at_rest(tilt) + Vector3::new(kin.0, kin.1, 0.0);
-            let (accel_g, speed_mps) = match speed {
-                Some(s) if motion.turn_compensation => (s.accel_mps2 / STANDARD_GRAVITY, s.sog_mps),
-                _ => (0.0, 0.0),
-            };
-            let heading_for = |w_dps: f64| {
-                let lateral_g = speed_mps * w_dps.to_radians() / STANDARD_GRAVITY;
-                let t = from_accel(&(f_uncorrected - Vector3::new(accel_g, lateral_g, 0.0))).ok()?;
-                let (x, y) = tilt_compensate(&m, t.pitch_rad, t.roll_rad);
-                heading_deg(x, y)
-            };
-            self.turn_rate = TurnTracker::update(
-                self.turn_rate,
-                now_s,
-                motion.rate_tau_s,
-                static_sigma_deg,
-                heading_for,
-            );
-        }
-
         // Disturbance: averaged field and dip against the expected ones.
         let field_avg = self.field_avg.update(field_ut, now_s);
         let dip_avg = self.dip_avg.update(dip_deg, now_s);
@@ -803,17 +811,49 @@ impl Compass {
                 if rank(worst) == 2 {
                     flags.heading_invalid = true;
                 }
-                // An unknown disturbing field of the size of the mismatch
-                // (vector difference of expected and measured) can turn the
-                // horizontal field by up to atan(|dB| / H).
+                // The mismatch shows two components of the disturbing field
+                // (along the horizontal field and vertical, |dB| together);
+                // the third, across the horizontal field, is the one that
+                // turns the heading and no magnitude or dip check sees it.
+                // Taken as a component of the same size as the seen ones,
+                // dB / sqrt 2, it is a 1-sigma heading error of
+                // atan(dB / (sqrt 2 H)).
                 let exp_h = exp.total_ut * exp.dip_deg.to_radians().cos();
                 let exp_v = exp.total_ut * exp.dip_deg.to_radians().sin();
                 let meas_h = field_avg * dip_avg.to_radians().cos();
                 let meas_v = field_avg * dip_avg.to_radians().sin();
                 let db = (meas_h - exp_h).hypot(meas_v - exp_v);
-                disturbance_extra_deg = (db / horizontal.max(1e-9)).atan().to_degrees();
+                disturbance_extra_deg = (db / (std::f64::consts::SQRT_2 * horizontal.max(1e-9)))
+                    .atan()
+                    .to_degrees();
             }
         }
+        // The rate for the turn correction, from usable headings only.
+        if !flags.heading_invalid && !flags.tilt_stale && !flags.tilt_out_of_range {
+            // The heading as a function of the rate the correction assumes,
+            // from the specific force with the applied correction put back.
+            let kin = self.kin_corr;
+            let f_uncorrected = accel_at_rest(tilt) + Vector3::new(kin.0, kin.1, 0.0);
+            let (accel_g, speed_mps) = match speed {
+                Some(s) if motion.turn_compensation => (s.accel_mps2 / STANDARD_GRAVITY, s.sog_mps),
+                _ => (0.0, 0.0),
+            };
+            let heading_for = |w_dps: f64| {
+                let lateral_g = speed_mps * w_dps.to_radians() / STANDARD_GRAVITY;
+                let t =
+                    from_accel(&(f_uncorrected - Vector3::new(accel_g, lateral_g, 0.0))).ok()?;
+                let (x, y) = tilt_compensate(&m, t.pitch_rad, t.roll_rad);
+                heading_deg(x, y)
+            };
+            self.turn_rate = TurnTracker::update(
+                self.turn_rate,
+                now_s,
+                motion.rate_tau_s,
+                static_sigma_deg.hypot(disturbance_extra_deg),
+                heading_for,
+            );
+        }
+
         if flags.tilt_out_of_range {
             flags.heading_invalid = true;
         }
@@ -833,9 +873,7 @@ impl Compass {
         let mut extra = disturbance_extra_deg;
         // A turn tips the apparent vertical to the side by atan(v w / g).
         let compensated = motion.turn_compensation && speed.is_some();
-        let v = speed
-            .map(|s| s.sog_mps)
-            .unwrap_or(motion.assumed_speed_mps);
+        let v = speed.map(|s| s.sog_mps).unwrap_or(motion.assumed_speed_mps);
         let false_roll_deg = (v * rot_dps.to_radians() / STANDARD_GRAVITY)
             .atan()
             .to_degrees()
@@ -854,13 +892,13 @@ impl Compass {
             pitch_sigma = pitch_sigma.hypot(false_roll_deg);
         }
         if let (Some(exp), Some(iron)) = (self.cfg.expected_field, self.cfg.iron) {
-            // A field strength off the expected one without a disturbance
-            // alarm is most likely the bridge sensitivity drifting with
-            // temperature (-0.27 %/degC for the HMC1021/22; set/reset does not
-            // remove it). Axes that drift together leave Earth's field
-            // direction alone but scale the hard iron the calibration
-            // subtracts: a residual of (s - 1) W b, whose heading error at
-            // this heading is computed exactly.
+            // A field strength a few percent off the expected one, under the
+            // disturbance thresholds, is most likely the bridge sensitivity
+            // drifting with temperature (about -0.27 %/degC for the
+            // HMC1021/22; set/reset does not remove it). Axes that drift
+            // together leave Earth's field direction alone but scale the
+            // hard iron the calibration subtracts: a residual of (s - 1) W b,
+            // whose heading error at this heading is computed exactly.
             let scale_dev = field_avg / exp.total_ut - 1.0;
             if scale_dev.is_finite() && exp.total_ut > 0.0 {
                 let r = scale_dev * (iron.matrix * iron.offset_ut);
