@@ -292,14 +292,14 @@ fn accuracy_table_for_the_docs() {
     assert_eq!(rows[19].0, "all off");
     assert!(rows[19].1 < 0.01, "all off: {}", rows[19].1);
     let row = |name: &str| rows.iter().find(|r| r.0 == name).unwrap().1;
-    // With the lag inverted by the core, the whole chain meets the target and
-    // the turn accelerations (corrected from GPS speed) are the largest
-    // remaining source.
+    // With the lag inverted and the turns corrected from GPS speed, the
+    // whole chain meets the target and the tilt sensor's own errors (offset,
+    // gain, cross-axis) are the largest remaining source, as the seed says.
     assert!(rows[0].1 < 0.5, "all on: {}", rows[0].1);
     for r in &rows[10..19] {
         assert!(
-            row("only turn_acceleration") >= r.1,
-            "{} above only turn_acceleration",
+            row("only tilt_sensor") >= r.1,
+            "{} above only tilt_sensor",
             r.0
         );
         // Each source alone does at least as badly as nothing at all.
