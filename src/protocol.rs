@@ -321,11 +321,92 @@ pub struct OutputsStatus {
     pub publishers: Vec<PublisherStatus>,
 }
 
-/// The declination in use.
+/// The declination in use, and the World Magnetic Model behind it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct DeclinationStatus {
+    /// Degrees, east positive; null when unknown.
     pub deg: Option<f64>,
     pub source: DeclinationSource,
+    /// Where the model was evaluated (for the declination, or only for the
+    /// expected field); null when no position is known.
+    #[serde(default)]
+    pub position: Option<ModelPositionStatus>,
+    /// "WMM2025".
+    #[serde(default)]
+    pub model: Option<String>,
+    #[serde(default)]
+    pub model_epoch: Option<i32>,
+    /// The date the model was evaluated for, YYYY-MM-DD.
+    #[serde(default)]
+    pub model_date: Option<String>,
+    /// The model's 1-sigma declination uncertainty there (model sources only).
+    #[serde(default)]
+    pub declination_sigma_deg: Option<f64>,
+    /// The model's total field and dip there: what the disturbance detector
+    /// compares the measured field with.
+    #[serde(default)]
+    pub expected_total_ut: Option<f64>,
+    #[serde(default)]
+    pub expected_dip_deg: Option<f64>,
+}
+
+/// A position the World Magnetic Model was evaluated at.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct ModelPositionStatus {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Above the WGS 84 ellipsoid.
+    pub alt_km: f64,
+    /// "gps" (the current fix), "configured" (declination.position) or
+    /// "persisted" (the last GPS position, kept in the state directory).
+    pub origin: String,
+    /// When a persisted position was taken, RFC 3339.
+    pub when: Option<String>,
+}
+
+/// The GPS receiver and its line input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct GpsStatus {
+    /// "serial /dev/gps0 at 4800 baud" or "tcp host:port".
+    pub source: String,
+    /// The link: "open", "reopening" or "closed".
+    pub state: String,
+    /// A position no older than gps.max_age_s and no no-fix report since.
+    pub fix: bool,
+    /// Seconds since the last sentence with a fix; null before the first.
+    pub fix_age_s: Option<f64>,
+    /// The last position with a fix.
+    pub lat_deg: Option<f64>,
+    pub lon_deg: Option<f64>,
+    pub alt_msl_m: Option<f64>,
+    /// The receiver's latest UTC date and time.
+    pub utc: Option<String>,
+    pub sog_mps: Option<f64>,
+    pub cog_deg: Option<f64>,
+    /// The receiver's own magnetic variation (RMC), east positive.
+    pub variation_deg: Option<f64>,
+    /// RMC and GGA sentences used (with or without a fix).
+    pub sentences: u64,
+    /// Of those, reports of no fix.
+    pub no_fix: u64,
+    /// Well-formed sentences of other types, ignored.
+    pub unsupported: u64,
+    /// Lines dropped for a bad checksum.
+    pub bad_checksum: u64,
+    /// Lines dropped as garbage (not NMEA, not UTF-8, unparseable fields).
+    pub garbage: u64,
+    /// Lines dropped for their length.
+    pub too_long: u64,
+    /// Lines received.
+    pub lines: u64,
+    /// Failed opens, read errors and hang-ups of the port or connection.
+    pub link_errors: u64,
+    pub reopen_attempts: u64,
+    pub opens: u64,
+    /// The latest link error.
+    pub last_error: Option<String>,
+    /// Why the latest dropped line was dropped.
+    pub last_rejected: Option<String>,
 }
 
 /// The latest report, briefly.
@@ -349,6 +430,9 @@ pub struct Status {
     /// Whether a hard/soft-iron calibration is active.
     pub calibrated: bool,
     pub declination: DeclinationStatus,
+    /// The GPS input; null when none is configured.
+    #[serde(default)]
+    pub gps: Option<GpsStatus>,
     pub last_report: Option<LastReport>,
     pub outputs: OutputsStatus,
 }

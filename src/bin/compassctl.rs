@@ -1,5 +1,5 @@
 //! compassctl: the client of compassd's Unix socket (get, watch, status)
-//! and the offline tools (replay). Readable text by default, `--json` for
+//! and the offline tools (replay, model). Readable text by default, `--json` for
 //! scripts. Exit status: 0 success, 1 a reported error, 2 a usage error.
 
 use std::io::{BufRead, BufReader, Write};
@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use compassd::core::{CompassConfig, DeclinationSource};
-use compassd::daemon::{backend, config};
+use compassd::daemon::{backend, config, geo};
 use compassd::protocol::{Att, Reply, Sim, Status};
 use compassd::recording;
 
@@ -58,6 +58,29 @@ enum Command {
         /// Hard/soft-iron calibration: TOML or JSON with offset_ut and matrix.
         #[arg(long, value_name = "CAL")]
         calibration: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// World Magnetic Model: declination, inclination, total and horizontal
+    /// field and the components at a place and date.
+    Model {
+        /// Latitude, degrees, north positive.
+        #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+        lat: f64,
+        /// Longitude, degrees, east positive.
+        #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+        lon: f64,
+        /// Height above the WGS 84 ellipsoid, km.
+        #[arg(
+            long,
+            value_name = "KM",
+            default_value_t = 0.0,
+            allow_negative_numbers = true
+        )]
+        alt_km: f64,
+        /// YYYY-MM-DD. Default: today (UTC).
+        #[arg(long, value_name = "YYYY-MM-DD", value_parser = geo::parse_date)]
+        date: Option<time::Date>,
         #[arg(long)]
         json: bool,
     },
@@ -252,6 +275,39 @@ fn status_text(s: &Status) -> String {
             (None, _) => "unknown (no true heading)".into(),
         }
     ));
+    if let Some(p) = &s.declination.position {
+        line(format!(
+            "  model {} for {} at {:.5}, {:.5}, {:.3} km ({} position{}): expected field {} uT, dip {} deg",
+            s.declination.model.as_deref().unwrap_or("-"),
+            s.declination.model_date.as_deref().unwrap_or("-"),
+            p.lat_deg,
+            p.lon_deg,
+            p.alt_km,
+            p.origin,
+            p.when.as_ref().map(|w| format!(" of {w}")).unwrap_or_default(),
+            opt(s.declination.expected_total_ut, 2),
+            opt(s.declination.expected_dip_deg, 2),
+        ));
+    }
+    if let Some(g) = &s.gps {
+        line(format!(
+            "gps {}: {}, {}; {} sentences ({} without fix), {} unsupported, {} bad checksums, \
+             {} garbage, {} too long",
+            g.source,
+            g.state,
+            match (g.fix, g.fix_age_s) {
+                (true, Some(a)) => format!("fix {a:.1} s old"),
+                (false, Some(a)) => format!("no fix (last {a:.1} s ago)"),
+                _ => "no fix yet".into(),
+            },
+            g.sentences,
+            g.no_fix,
+            g.unsupported,
+            g.bad_checksum,
+            g.garbage,
+            g.too_long
+        ));
+    }
     if let Some(r) = &s.last_report {
         line(format!(
             "last report: #{} {:.2} s ago{}",
@@ -300,8 +356,8 @@ fn source_name(s: DeclinationSource) -> &'static str {
         DeclinationSource::None => "none",
         DeclinationSource::Fixed => "fixed",
         DeclinationSource::Model => "model",
-        DeclinationSource::GpsModel => "gps+model",
-        DeclinationSource::GpsRmc => "gps rmc",
+        DeclinationSource::GpsModel => "model at the GPS fix",
+        DeclinationSource::GpsRmc => "GPS receiver's RMC variation",
     }
 }
 
@@ -411,6 +467,24 @@ fn replay(
     Ok(())
 }
 
+fn model(
+    lat: f64,
+    lon: f64,
+    alt_km: f64,
+    date: Option<time::Date>,
+    json: bool,
+) -> Result<(), Failure> {
+    // The one clock read: "today" is the caller's business, not the model's.
+    let date = date.unwrap_or_else(geo::system_date);
+    let r = geo::model_report(lat, lon, alt_km, date)?;
+    if json {
+        out(&serde_json::to_string(&r)?);
+    } else {
+        print!("{}", r.text());
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let path = socket_path(&args.socket);
@@ -424,6 +498,13 @@ fn main() -> ExitCode {
             calibration,
             json,
         } => replay(file, config.as_deref(), calibration.as_deref(), *json),
+        Command::Model {
+            lat,
+            lon,
+            alt_km,
+            date,
+            json,
+        } => model(*lat, *lon, *alt_km, *date, *json),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -23,6 +23,7 @@ pub struct Config {
     pub sensors: SensorsConfig,
     pub core: CoreConfig,
     pub declination: DeclinationConfig,
+    pub gps: GpsConfig,
     pub nmea: NmeaConfig,
     /// The simulator's settings, read by the simulator backend.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -205,14 +206,8 @@ impl CoreConfig {
     }
 }
 
-/// `[declination]`
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields, default)]
-pub struct DeclinationConfig {
-    /// A fixed declination, degrees east positive. Absent: unknown (no true heading).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fixed_deg: Option<f64>,
-}
+/// `[declination]` and `[gps]` live with the declination chain.
+pub use super::geo::{DeclinationConfig, GpsConfig};
 
 /// The HDG sentence's form (see docs/interop.md): the encoder's own type.
 pub use crate::nmea::HdgMode;
@@ -226,6 +221,8 @@ pub struct NmeaRates {
     pub hdm: f64,
     pub xdr: f64,
     pub rot: f64,
+    /// PTNTHTM (True North heading, status letters, pitch, roll, dip, field).
+    pub ptnthtm: f64,
 }
 
 impl Default for NmeaRates {
@@ -237,18 +234,20 @@ impl Default for NmeaRates {
             hdm: 0.0,
             xdr: 1.0,
             rot: 1.0,
+            ptnthtm: 0.0,
         }
     }
 }
 
 impl NmeaRates {
-    pub fn pairs(&self) -> [(&'static str, f64); 5] {
+    pub fn pairs(&self) -> [(&'static str, f64); 6] {
         [
             ("hdg", self.hdg),
             ("hdt", self.hdt),
             ("hdm", self.hdm),
             ("xdr", self.xdr),
             ("rot", self.rot),
+            ("ptnthtm", self.ptnthtm),
         ]
     }
 }
@@ -849,17 +848,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
         }
     }
 
-    if let Some(d) = c.declination.fixed_deg {
-        finite_in(
-            &mut out,
-            "declination.fixed_deg",
-            d,
-            -180.0,
-            180.0,
-            true,
-            " deg",
-        );
-    }
+    out.extend(super::geo::validate(c));
 
     let n = &c.nmea;
     if n.talker.len() != 2 || !n.talker.bytes().all(|b| b.is_ascii_uppercase()) {
@@ -952,6 +941,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
 /// directory exists, the devices named exist.
 pub fn check_system(c: &Config) -> Vec<Problem> {
     let mut out = super::backend::check_devices(c);
+    out.extend(super::geo::check_system(c));
     for (key, g) in [
         ("socket.group", &c.socket.group),
         ("socket.admin_group", &c.socket.admin_group),

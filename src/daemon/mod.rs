@@ -11,6 +11,7 @@
 
 pub mod backend;
 pub mod config;
+pub mod geo;
 pub mod nmea_out;
 pub mod rate;
 pub mod socket;
@@ -28,8 +29,7 @@ use tokio::net::{TcpListener, UdpSocket, UnixListener};
 use tokio::sync::{broadcast, watch};
 
 use crate::acquisition::{self, CoreCommand, Published};
-use crate::core::{Compass, DeclinationSource};
-use crate::protocol::DeclinationStatus;
+use crate::core::Compass;
 use crate::recording;
 
 use config::{io_message, ConfigError, Loaded};
@@ -178,7 +178,14 @@ pub async fn serve(
     let mut loaded = opts.loaded;
     let cfg = loaded.config.clone();
     let built = backend::build(&cfg)?;
-    let compass_cfg = built.compass;
+    let mut compass_cfg = built.compass;
+    // The declination chain decides the declination from the start; the
+    // backend's expected field (the simulator's) stays unless it has one.
+    let mut geo = geo::GeoService::new(&cfg);
+    compass_cfg.declination = geo.initial().declination;
+    if let Some(e) = geo.initial().expected {
+        compass_cfg.expected_field = Some(e);
+    }
     let source: Box<dyn crate::acquisition::SensorSource> = if built.publish_truth {
         built.source
     } else {
@@ -247,13 +254,7 @@ pub async fn serve(
     // Acquisition.
     let (tx, template_rx) = broadcast::channel::<Arc<Published>>(REPORT_CHANNEL_CAPACITY);
     let calibrated = compass_cfg.iron.is_some();
-    let declination = DeclinationStatus {
-        deg: compass_cfg.declination.map(|d| d.0),
-        source: compass_cfg
-            .declination
-            .map(|d| d.1)
-            .unwrap_or(DeclinationSource::None),
-    };
+    let declination = geo.initial().status();
     // Subscribers that must see every report subscribe before the first one.
     let latest_sub = tx.subscribe();
     let nmea_sub = tx.subscribe();
@@ -280,7 +281,11 @@ pub async fn serve(
         }),
         admin_gid,
         admin_group: cfg.socket.admin_group.clone(),
+        gps: std::sync::OnceLock::new(),
     });
+    let geo_handle = geo
+        .start(acq.commands.clone(), shared.clone())
+        .map_err(|e| DaemonError::Start(format!("GPS input: {}", io_message(&e))))?;
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut tasks = tokio::task::JoinSet::new();
 
@@ -413,7 +418,7 @@ pub async fn serve(
                     None => std::future::pending().await,
                 }
             } => {
-                reload(&mut loaded, &acq.commands, &settings_tx, &shared);
+                reload(&mut loaded, &acq.commands, &settings_tx, &geo_handle);
             }
         }
     }
@@ -422,6 +427,8 @@ pub async fn serve(
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     let _ = stop_tx.send(true);
     stop_threads.store(true, Ordering::Relaxed);
+    // The GPS thread writes the last position (a file write: off the runtime).
+    let _ = tokio::task::spawn_blocking(move || geo.stop()).await;
     let _ = acq.commands.send(CoreCommand::Stop);
     let _ = tokio::time::timeout(Duration::from_secs(2), async {
         while tasks.join_next().await.is_some() {}
@@ -488,7 +495,7 @@ fn record_loop(
 /// Keys SIGHUP applies without a restart.
 pub fn is_live_key(key: &str) -> bool {
     key == "core.damping_s"
-        || key == "declination.fixed_deg"
+        || key.starts_with("declination.")
         || key == "nmea.talker"
         || key == "nmea.hdg_mode"
         || key == "nmea.xdr_names"
@@ -502,7 +509,7 @@ fn reload(
     loaded: &mut Loaded,
     commands: &std::sync::mpsc::Sender<CoreCommand>,
     nmea: &watch::Sender<NmeaSettings>,
-    shared: &Shared,
+    geo: &geo::GeoHandle,
 ) {
     let new = loaded
         .source
@@ -524,6 +531,7 @@ fn reload(
     let mut running = loaded.config.clone();
     let n = &new.config;
     let mut nmea_changed = false;
+    let mut declination_changed = false;
     for key in &changed {
         if !is_live_key(key) {
             tracing::warn!("SIGHUP: {key} changed; it takes effect after a restart");
@@ -533,22 +541,17 @@ fn reload(
         if key == "core.damping_s" {
             running.core.damping_s = n.core.damping_s;
             let _ = commands.send(CoreCommand::SetDamping(n.core.damping_s));
-        } else if key == "declination.fixed_deg" {
-            running.declination = n.declination.clone();
-            let d = n
-                .declination
-                .fixed_deg
-                .map(|d| (d, DeclinationSource::Fixed));
-            let _ = commands.send(CoreCommand::SetDeclination(d));
-            if let Ok(mut live) = shared.live.lock() {
-                live.declination = DeclinationStatus {
-                    deg: d.map(|x| x.0),
-                    source: d.map(|x| x.1).unwrap_or(DeclinationSource::None),
-                };
-            }
+        } else if key.starts_with("declination.") {
+            declination_changed = true;
         } else {
             nmea_changed = true;
         }
+    }
+    if declination_changed {
+        // Through the chain: a new fixed value, order or position applies
+        // only as far as the sources allow.
+        running.declination = n.declination.clone();
+        geo.reload(running.declination.clone());
     }
     if nmea_changed {
         running.nmea.talker = n.nmea.talker.clone();

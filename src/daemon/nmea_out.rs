@@ -3,6 +3,14 @@
 //! known declination), and the sinks that carry them: a TCP server, a
 //! serial port and a UDP sender.
 //!
+//! PTNTHTM (True North) carries the status letters, so it is sent whatever
+//! the heading's state, the way the HMR3000 and TNT compasses do it: the
+//! letters say what is wrong (C uncalibrated, L/P field or dip alarm, M/O
+//! warning) and, while the heading is invalid (alarm, tilt out of range),
+//! the heading field is left empty rather than carrying a wrong number.
+//! Pitch, roll, dip and the horizontal field (`field_ut * cos(dip)`) are
+//! always filled.
+//!
 //! Every sink reads its own subscription of a broadcast of sentences, so a
 //! slow client or a stalled serial line loses sentences (counted) and never
 //! delays the encoder, the other sinks or the sensor loop. Sentence text is
@@ -34,15 +42,17 @@ pub enum SentenceKind {
     Hdm,
     Xdr,
     Rot,
+    Ptnthtm,
 }
 
 impl SentenceKind {
-    pub const ALL: [SentenceKind; 5] = [
+    pub const ALL: [SentenceKind; 6] = [
         SentenceKind::Hdg,
         SentenceKind::Hdt,
         SentenceKind::Hdm,
         SentenceKind::Xdr,
         SentenceKind::Rot,
+        SentenceKind::Ptnthtm,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -51,6 +61,7 @@ impl SentenceKind {
             SentenceKind::Hdm => "hdm",
             SentenceKind::Xdr => "xdr",
             SentenceKind::Rot => "rot",
+            SentenceKind::Ptnthtm => "ptnthtm",
         }
     }
     fn rate(self, r: &NmeaRates) -> f64 {
@@ -60,6 +71,7 @@ impl SentenceKind {
             SentenceKind::Hdm => r.hdm,
             SentenceKind::Xdr => r.xdr,
             SentenceKind::Rot => r.rot,
+            SentenceKind::Ptnthtm => r.ptnthtm,
         }
     }
 }
@@ -89,9 +101,11 @@ impl NmeaSettings {
 
 /// Whether a report may carry a sentence of this kind: heading sentences
 /// (HDG, HDT, HDM, ROT) only while the heading is valid, HDT only with a
-/// true heading, XDR only with a fresh tilt, ROT once it is known.
+/// true heading, XDR only with a fresh tilt, ROT once it is known; PTNTHTM
+/// always (it carries the status letters; see the module comment).
 pub fn allowed(kind: SentenceKind, att: &Attitude) -> bool {
     match kind {
+        SentenceKind::Ptnthtm => true,
         SentenceKind::Hdg | SentenceKind::Hdm => att.heading_valid(),
         SentenceKind::Hdt => att.heading_valid() && att.heading_deg.is_some(),
         SentenceKind::Rot => att.heading_valid() && att.rot_dpm.is_some(),
@@ -206,6 +220,7 @@ mod encoder {
                     ),
                     None => continue,
                 },
+                SentenceKind::Ptnthtm => ptnthtm(att),
             };
             // A value the sentence cannot carry is dropped, never sent wrong.
             if let Ok(s) = s {
@@ -215,6 +230,39 @@ mod encoder {
         out
     }
 
+    /// PTNTHTM from a report: the magnetic heading (empty while invalid),
+    /// the status letters, pitch and roll, dip and the horizontal field.
+    fn ptnthtm(att: &Attitude) -> Result<String, nmea::NmeaError> {
+        let dip = att.dip_deg.clamp(-90.0, 90.0);
+        let s = nmea::ptnthtm(
+            if att.heading_valid() {
+                att.mheading_deg
+            } else {
+                0.0
+            },
+            att.mag_st.as_char(),
+            att.pitch_deg.clamp(-90.0, 90.0),
+            att.pitch_st.as_char(),
+            att.roll_deg.clamp(-180.0, 180.0),
+            att.roll_st.as_char(),
+            dip,
+            att.field_ut * dip.to_radians().cos(),
+        )?;
+        if att.heading_valid() {
+            return Ok(s);
+        }
+        // The encoder has no empty heading: take its validated fields and
+        // blank the first one.
+        let body = nmea::verify(&s)?;
+        match body
+            .split_once(',')
+            .and_then(|(_, rest)| rest.split_once(','))
+        {
+            Some((_, rest)) => Ok(nmea::frame(&format!("PTNTHTM,,{rest}"))),
+            None => Err(nmea::NmeaError::NoChecksum),
+        }
+    }
+
     /// The longest sentence of a kind, CRLF included.
     pub fn worst_case_bytes(kind: SentenceKind, cfg: &NmeaSettings) -> usize {
         match kind {
@@ -222,6 +270,17 @@ mod encoder {
             SentenceKind::Hdt => nmea::sentence_bytes(nmea::SentenceKind::Hdt),
             SentenceKind::Hdm => nmea::sentence_bytes(nmea::SentenceKind::Hdm),
             SentenceKind::Rot => nmea::sentence_bytes(nmea::SentenceKind::Rot),
+            SentenceKind::Ptnthtm => nmea::ptnthtm(
+                359.9,
+                'N',
+                -90.0,
+                'N',
+                -180.0,
+                'N',
+                -90.0,
+                nmea::MAX_HORIZONTAL_FIELD_UT,
+            )
+            .map_or(nmea::MAX_SENTENCE_LEN, |s| s.len()),
             SentenceKind::Xdr => nmea::xdr_angles(
                 Talker::HC,
                 &[
@@ -555,6 +614,8 @@ mod tests {
                 "$HCHDM,100.5,M*2D\r\n",
                 "$HCXDR,A,1.5,D,PTCH,A,-2.0,D,ROLL*7C\r\n",
                 "$HCROT,-12.0,A*33\r\n",
+                // 48.7 uT at dip 66.1: 48.7 cos(66.1 deg) = 19.73 uT horizontal.
+                "$PTNTHTM,100.5,N,1.5,N,-2.0,N,66.1,19.7*0E\r\n",
             ]
         );
         let mut strict = settings();
@@ -603,6 +664,39 @@ mod tests {
     }
 
     #[test]
+    fn ptnthtm_carries_the_alarm_letters_and_no_heading_at_alarm() {
+        let mut a = att();
+        a.mag_st = StatusLetter::P;
+        a.flags.magnetic_disturbance = true;
+        a.flags.heading_invalid = true;
+        let mut p = SentencePicker::new(
+            &NmeaRates {
+                ptnthtm: 1.0,
+                ..NmeaRates::default()
+            },
+            0.1,
+        );
+        // At alarm only XDR and PTNTHTM go out.
+        let kinds = p.pick(&a);
+        assert_eq!(kinds, vec![SentenceKind::Xdr, SentenceKind::Ptnthtm]);
+        let s = sentences(&a, &settings(), &[SentenceKind::Ptnthtm]);
+        // Checksum: XOR of "PTNTHTM,,P,1.5,N,-2.0,N,66.1,19.7" is 0x3A.
+        assert_eq!(s, vec!["$PTNTHTM,,P,1.5,N,-2.0,N,66.1,19.7*3A\r\n"]);
+        let body = "PTNTHTM,,P,1.5,N,-2.0,N,66.1,19.7";
+        assert_eq!(body.bytes().fold(0u8, |x, b| x ^ b), 0x3A);
+        // A warning keeps the heading, with its letter; uncalibrated is C.
+        a.mag_st = StatusLetter::O;
+        a.flags.heading_invalid = false;
+        a.roll_st = StatusLetter::C;
+        let s = sentences(&a, &settings(), &[SentenceKind::Ptnthtm]);
+        assert!(
+            s[0].starts_with("$PTNTHTM,100.5,O,1.5,N,-2.0,C,66.1,19.7*"),
+            "{}",
+            s[0]
+        );
+    }
+
+    #[test]
     fn worst_case_lengths_are_real_lengths() {
         let s = settings();
         let mut a = att();
@@ -614,6 +708,9 @@ mod tests {
         a.pitch_deg = -90.0;
         a.roll_deg = -180.0;
         a.rot_dpm = Some(-1e6);
+        // PTNTHTM's widest dip and horizontal field (14141.9 cos 45 = 9999.86).
+        a.dip_deg = -45.0;
+        a.field_ut = 14141.9;
         for mode in [HdgMode::Interop, HdgMode::Strict] {
             let cfg = NmeaSettings {
                 hdg_mode: mode,

@@ -3,7 +3,7 @@
 //! wait on a reader of `STATUS`.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use tokio::sync::watch;
@@ -123,6 +123,8 @@ pub struct Shared {
     /// Group id allowed to change state, besides root.
     pub admin_gid: Option<u32>,
     pub admin_group: Option<String>,
+    /// The GPS input, when one is configured (set once at start).
+    pub gps: OnceLock<Arc<super::geo::GpsShared>>,
 }
 
 impl Shared {
@@ -159,6 +161,9 @@ impl Shared {
             .map(|v| v.iter().map(|s| s.snapshot()).collect())
             .unwrap_or_default();
         let live = self.live.lock().map(|l| l.clone()).unwrap_or_default();
+        let gps = self.gps.get();
+        let mut devices = acq.devices.clone();
+        devices.extend(gps.map(|g| g.device()));
         let last_report = self.latest.borrow().as_ref().map(|p| LastReport {
             seq: p.att.seq,
             age_s: p.produced.elapsed().as_secs_f64(),
@@ -176,7 +181,7 @@ impl Shared {
                 cycle_errors: acq.cycle_errors,
                 overruns: acq.overruns,
                 last_error: acq.last_error.clone(),
-                devices: acq.devices.clone(),
+                devices,
             },
             core: CoreStatus {
                 mag_samples: acq.core.mag_samples,
@@ -191,6 +196,7 @@ impl Shared {
             },
             calibrated: live.calibrated,
             declination: live.declination,
+            gps: gps.map(|g| g.status()),
             last_report,
             outputs: OutputsStatus {
                 socket: SocketStatus {

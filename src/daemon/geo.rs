@@ -1,0 +1,1684 @@
+//! Where the daemon is and which declination it uses: the `[declination]`
+//! chain of sources (GPS, the World Magnetic Model at a configured or
+//! persisted position, a fixed value), the `[gps]` NMEA input, and the
+//! `compassctl model` report.
+//!
+//! Owns:
+//! - the `[declination]` and `[gps]` configuration and their checks;
+//! - the chain ([`evaluate`], pure: no clock, dates come in): the first
+//!   source in `declination.sources` that can give a value wins, and the
+//!   model's total field and dip at the best known position become the
+//!   expected field of the disturbance detector;
+//! - when the chain is evaluated again ([`Reevaluation`], pure): a fix
+//!   appearing or going stale, a move of more than [`MOVE_KM`], the
+//!   receiver's variation changing, every [`REEVALUATE_S`], a reload;
+//! - when the last position is written to the state directory
+//!   ([`PersistPolicy`], pure): at the first fix, every
+//!   `gps.persist_interval_s` while it moves, when the fix is lost, and at
+//!   a clean stop;
+//! - the shell around them ([`GeoService`]): a line reader
+//!   ([`crate::linein`]) feeding [`GpsState`] on a `geo` thread that sends
+//!   [`CoreCommand::Motion`], [`CoreCommand::SetDeclination`] and
+//!   [`CoreCommand::SetExpectedField`] to the acquisition, persists the
+//!   position and keeps the `STATUS` view up to date.
+//!
+//! The model's date: `declination.position.date` when configured, else the
+//! GPS receiver's date when it is inside the model's validity, else the
+//! system date. A receiver date outside the validity (an old recording
+//! replayed, a GPS week-rollover bug) is logged and the system date used.
+//!
+//! Must never: block the acquisition or the tokio runtime (the thread does
+//! the file writes), apply a declination from a source not listed in
+//! `declination.sources`, or read the clock inside the pure parts.
+
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use time::{Date, OffsetDateTime};
+
+use crate::acquisition::{CoreCommand, DeviceStatus};
+use crate::core::{DeclinationSource, ExpectedField, MotionAid};
+use crate::geomag::{self, GeoField, GeomagError, PoleZone};
+use crate::gps::{Fix, GpsCounters, GpsSentence, GpsState, Position};
+use crate::linein::{self, LineSourceConfig, LineStatus};
+use crate::protocol::{round_to, DeclinationStatus, GpsStatus, ModelPositionStatus};
+use crate::store::{self, StoredPosition};
+
+use super::config::{Config, Problem, BAUD_RATES};
+use super::status::Shared;
+
+/// A fix that moved this far from where the chain last evaluated the model
+/// makes it evaluate again, km. Declination changes by well under 0.1
+/// degree per km almost everywhere outside the polar caps.
+pub const MOVE_KM: f64 = 1.0;
+/// The chain is evaluated at least this often, seconds (the model changes
+/// slowly with time; a date can roll over).
+pub const REEVALUATE_S: f64 = 3600.0;
+/// Mean Earth radius for distances, km.
+const EARTH_RADIUS_KM: f64 = 6371.0;
+/// How often the `geo` thread wakes without input.
+const TICK: Duration = Duration::from_millis(250);
+
+// ---------------------------------------------------------------------------
+// Configuration
+// ---------------------------------------------------------------------------
+
+/// A declination source as named in `declination.sources`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceName {
+    /// The World Magnetic Model at the current GPS fix, or the receiver's
+    /// RMC variation with `use_rmc_variation`.
+    Gps,
+    /// The model at `declination.position`, else at the last GPS position.
+    Model,
+    /// `declination.fixed_deg`.
+    Fixed,
+}
+
+impl SourceName {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SourceName::Gps => "gps",
+            SourceName::Model => "model",
+            SourceName::Fixed => "fixed",
+        }
+    }
+}
+
+/// `[declination.position]`: where the boat or installation is, for the
+/// `model` source when no GPS has ever given a position.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionConfig {
+    /// Degrees, north positive.
+    pub lat_deg: f64,
+    /// Degrees, east positive.
+    pub lon_deg: f64,
+    /// Height above the WGS 84 ellipsoid, km.
+    #[serde(default)]
+    pub alt_km: f64,
+    /// "YYYY-MM-DD" for the model; absent: today.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub date: Option<String>,
+}
+
+/// `[declination]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeclinationConfig {
+    /// Sources in order of preference; the first that can give a value wins.
+    /// Empty: declination unknown (no true heading).
+    pub sources: Vec<SourceName>,
+    /// A fixed declination, degrees east positive (the `fixed` source).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fixed_deg: Option<f64>,
+    /// A fixed position for the `model` source.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position: Option<PositionConfig>,
+    /// With a fix, use the variation the receiver sends in RMC instead of
+    /// the model at the fix. Off by default: many receivers fill it from an
+    /// old table or leave it empty.
+    pub use_rmc_variation: bool,
+}
+
+impl Default for DeclinationConfig {
+    fn default() -> Self {
+        DeclinationConfig {
+            sources: vec![SourceName::Gps, SourceName::Model, SourceName::Fixed],
+            fixed_deg: None,
+            position: None,
+            use_rmc_variation: false,
+        }
+    }
+}
+
+/// `[gps]`: an NMEA 0183 receiver on a serial port or a TCP feed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GpsConfig {
+    /// Serial device, e.g. "/dev/gps0"; empty disables it.
+    pub serial: String,
+    pub baud: u32,
+    /// "host:port" of an NMEA TCP feed (gpsd's raw port, a multiplexer);
+    /// empty disables it. At most one of `serial` and `tcp`.
+    pub tcp: String,
+    /// A fix older than this is no fix, seconds.
+    pub max_age_s: f64,
+    /// The last position is written to the state directory at most this
+    /// often while it changes, seconds.
+    pub persist_interval_s: f64,
+}
+
+impl Default for GpsConfig {
+    fn default() -> Self {
+        GpsConfig {
+            serial: String::new(),
+            baud: 4800,
+            tcp: String::new(),
+            max_age_s: 5.0,
+            persist_interval_s: 600.0,
+        }
+    }
+}
+
+impl GpsConfig {
+    /// The line reader's configuration, or None when no receiver is set.
+    pub fn line_source(&self) -> Option<LineSourceConfig> {
+        let mut cfg = if !self.serial.is_empty() {
+            LineSourceConfig::serial(self.serial.clone(), self.baud)
+        } else if !self.tcp.is_empty() {
+            LineSourceConfig::tcp(self.tcp.clone())
+        } else {
+            return None;
+        };
+        // Receivers send up to the nmea crate's 102 characters and more
+        // (gpsd has seen 100-character PSTI); GpsState counts the long ones.
+        cfg.max_line_bytes = 256;
+        Some(cfg)
+    }
+}
+
+fn problem(key: &str, message: impl Into<String>) -> Problem {
+    Problem {
+        key: key.to_string(),
+        message: message.into(),
+        location: None,
+    }
+}
+
+/// Parses "YYYY-MM-DD".
+pub fn parse_date(s: &str) -> Result<Date, String> {
+    let fmt = time::macros::format_description!("[year]-[month]-[day]");
+    Date::parse(s.trim(), &fmt).map_err(|e| format!("{s:?} is not a date like \"2026-06-01\": {e}"))
+}
+
+/// Checks `[declination]` and `[gps]`; every problem names its key.
+pub fn validate(c: &Config) -> Vec<Problem> {
+    let mut out = Vec::new();
+    let d = &c.declination;
+    if let Some(v) = d.fixed_deg {
+        if !(v.is_finite() && (-180.0..=180.0).contains(&v)) {
+            out.push(problem(
+                "declination.fixed_deg",
+                format!("{v} is outside [-180, 180] deg"),
+            ));
+        }
+    }
+    for (i, s) in d.sources.iter().enumerate() {
+        if d.sources[..i].contains(s) {
+            out.push(problem(
+                "declination.sources",
+                format!("\"{}\" is listed twice", s.as_str()),
+            ));
+        }
+    }
+    if let Some(p) = &d.position {
+        if !(p.lat_deg.is_finite() && (-90.0..=90.0).contains(&p.lat_deg)) {
+            out.push(problem(
+                "declination.position.lat_deg",
+                format!("{} is outside [-90, 90] deg", p.lat_deg),
+            ));
+        }
+        if !(p.lon_deg.is_finite() && (-180.0..=180.0).contains(&p.lon_deg)) {
+            out.push(problem(
+                "declination.position.lon_deg",
+                format!("{} is outside [-180, 180] deg", p.lon_deg),
+            ));
+        }
+        if !(p.alt_km.is_finite() && (geomag::MIN_ALT_KM..=geomag::MAX_ALT_KM).contains(&p.alt_km))
+        {
+            out.push(problem(
+                "declination.position.alt_km",
+                format!(
+                    "{} is outside the World Magnetic Model's [{}, {}] km",
+                    p.alt_km,
+                    geomag::MIN_ALT_KM,
+                    geomag::MAX_ALT_KM
+                ),
+            ));
+        }
+        if let Some(s) = &p.date {
+            match parse_date(s) {
+                Err(e) => out.push(problem("declination.position.date", e)),
+                Ok(date) => {
+                    let (first, last) = geomag::validity_range();
+                    if date < first || date > last {
+                        out.push(problem(
+                            "declination.position.date",
+                            format!(
+                                "{date} is outside the World Magnetic Model's validity ({first} to {last})"
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+
+    let g = &c.gps;
+    if !g.serial.is_empty() && !g.tcp.is_empty() {
+        out.push(problem(
+            "gps",
+            format!(
+                "gps.serial ({}) and gps.tcp ({}) are both set; use one",
+                g.serial, g.tcp
+            ),
+        ));
+    }
+    if !BAUD_RATES.contains(&g.baud) {
+        out.push(problem(
+            "gps.baud",
+            format!(
+                "{} is not one of {}",
+                g.baud,
+                BAUD_RATES
+                    .iter()
+                    .map(|b| b.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    }
+    if !g.tcp.is_empty() {
+        let port_ok = g.tcp.rsplit_once(':').is_some_and(|(host, port)| {
+            !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0)
+        });
+        if !port_ok {
+            out.push(problem(
+                "gps.tcp",
+                format!("{:?} is not an address like \"127.0.0.1:10111\"", g.tcp),
+            ));
+        }
+    }
+    if !(g.max_age_s.is_finite() && g.max_age_s > 0.0 && g.max_age_s <= 3600.0) {
+        out.push(problem(
+            "gps.max_age_s",
+            format!("{} is outside (0, 3600] s", g.max_age_s),
+        ));
+    }
+    if !(g.persist_interval_s.is_finite() && (1.0..=86400.0).contains(&g.persist_interval_s)) {
+        out.push(problem(
+            "gps.persist_interval_s",
+            format!("{} is outside [1, 86400] s", g.persist_interval_s),
+        ));
+    }
+    out
+}
+
+/// What `--check` adds: the GPS serial device exists. (A missing one is
+/// not fatal at run time: the reader waits for it.)
+pub fn check_system(c: &Config) -> Vec<Problem> {
+    if !c.gps.serial.is_empty() && !std::path::Path::new(&c.gps.serial).exists() {
+        return vec![problem(
+            "gps.serial",
+            format!("{}: no such device", c.gps.serial),
+        )];
+    }
+    Vec::new()
+}
+
+// ---------------------------------------------------------------------------
+// The chain (pure)
+// ---------------------------------------------------------------------------
+
+/// Where a position used for the model came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PositionOrigin {
+    /// The current GPS fix.
+    Gps,
+    /// `declination.position`.
+    Configured,
+    /// The last GPS position (kept in `state_dir/position.toml`).
+    Persisted,
+}
+
+impl PositionOrigin {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PositionOrigin::Gps => "gps",
+            PositionOrigin::Configured => "configured",
+            PositionOrigin::Persisted => "persisted",
+        }
+    }
+}
+
+/// A position the model is evaluated at.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelPosition {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Above the WGS 84 ellipsoid.
+    pub alt_km: f64,
+    pub origin: PositionOrigin,
+    /// When a persisted position was taken (RFC 3339).
+    pub when: Option<String>,
+}
+
+impl ModelPosition {
+    fn from_fix(p: &Position) -> ModelPosition {
+        ModelPosition {
+            lat_deg: p.lat_deg,
+            lon_deg: p.lon_deg,
+            alt_km: p.height_above_ellipsoid_km(),
+            origin: PositionOrigin::Gps,
+            when: None,
+        }
+    }
+    fn from_stored(p: &StoredPosition) -> ModelPosition {
+        ModelPosition {
+            lat_deg: p.lat_deg,
+            lon_deg: p.lon_deg,
+            alt_km: p.alt_m / 1000.0,
+            origin: PositionOrigin::Persisted,
+            when: Some(p.when.clone()),
+        }
+    }
+    fn from_config(p: &PositionConfig) -> ModelPosition {
+        ModelPosition {
+            lat_deg: p.lat_deg,
+            lon_deg: p.lon_deg,
+            alt_km: p.alt_km,
+            origin: PositionOrigin::Configured,
+            when: None,
+        }
+    }
+}
+
+/// What the chain knows at one moment.
+#[derive(Debug, Clone, Default)]
+pub struct ChainInputs {
+    /// The current fix (no older than `gps.max_age_s`).
+    pub fix: Option<Fix>,
+    /// The last GPS position: in memory since this run's last fix, else as
+    /// loaded from the state directory.
+    pub last: Option<StoredPosition>,
+    /// The receiver's latest UTC date.
+    pub gps_date: Option<Date>,
+    /// The system's UTC date.
+    pub system_date: Option<Date>,
+}
+
+/// The chain's verdict.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Selection {
+    /// What the core applies: value (east positive) and source.
+    pub declination: Option<(f64, DeclinationSource)>,
+    /// The model's total field and dip at `position`, for disturbance
+    /// detection; None when no position is known.
+    pub expected: Option<ExpectedField>,
+    /// Where the model was evaluated.
+    pub position: Option<ModelPosition>,
+    /// The model there.
+    pub field: Option<GeoField>,
+    pub model_date: Option<Date>,
+    /// Things worth a log line (a date outside the model, a model error).
+    pub notes: Vec<String>,
+}
+
+impl Selection {
+    /// The `STATUS` view.
+    pub fn status(&self) -> DeclinationStatus {
+        DeclinationStatus {
+            deg: self.declination.map(|d| round_to(d.0, 0.01)),
+            source: self
+                .declination
+                .map(|d| d.1)
+                .unwrap_or(DeclinationSource::None),
+            position: self.position.as_ref().map(|p| ModelPositionStatus {
+                lat_deg: p.lat_deg,
+                lon_deg: p.lon_deg,
+                alt_km: round_to(p.alt_km, 0.001),
+                origin: p.origin.as_str().to_string(),
+                when: p.when.clone(),
+            }),
+            model: self.field.map(|f| format!("WMM{}", f.model_epoch_year)),
+            model_epoch: self.field.map(|f| f.model_epoch_year),
+            model_date: self.model_date.map(|d| d.to_string()),
+            declination_sigma_deg: self
+                .field
+                .filter(|_| {
+                    matches!(
+                        self.declination,
+                        Some((_, DeclinationSource::Model | DeclinationSource::GpsModel))
+                    )
+                })
+                .map(|f| round_to(f.declination_sigma_deg, 0.01)),
+            expected_total_ut: self.expected.map(|e| round_to(e.total_ut, 0.01)),
+            expected_dip_deg: self.expected.map(|e| round_to(e.dip_deg, 0.01)),
+        }
+    }
+}
+
+/// The model's date: the configured one, else the receiver's when the model
+/// covers it, else the system's. Notes a receiver date the model cannot use.
+pub fn model_date(
+    configured: Option<&str>,
+    gps_date: Option<Date>,
+    system_date: Option<Date>,
+    notes: &mut Vec<String>,
+) -> Option<Date> {
+    if let Some(s) = configured {
+        match parse_date(s) {
+            Ok(d) => return Some(d),
+            Err(e) => notes.push(format!("declination.position.date: {e}")),
+        }
+    }
+    let (first, last) = geomag::validity_range();
+    if let Some(g) = gps_date {
+        if g >= first && g <= last {
+            return Some(g);
+        }
+        match system_date {
+            Some(s) => notes.push(format!(
+                "the GPS date {g} is outside the World Magnetic Model's validity ({first} to {last}); using the system date {s}"
+            )),
+            None => notes.push(format!(
+                "the GPS date {g} is outside the World Magnetic Model's validity ({first} to {last})"
+            )),
+        }
+    }
+    system_date
+}
+
+fn model_at(pos: &ModelPosition, date: Option<Date>, notes: &mut Vec<String>) -> Option<GeoField> {
+    let Some(date) = date else {
+        notes.push("no date for the World Magnetic Model".to_string());
+        return None;
+    };
+    match geomag::field_at(pos.lat_deg, pos.lon_deg, pos.alt_km, date) {
+        Ok(f) => Some(f),
+        Err(e) => {
+            notes.push(format!(
+                "World Magnetic Model at the {} position {:.5}, {:.5}: {e}",
+                pos.origin.as_str(),
+                pos.lat_deg,
+                pos.lon_deg
+            ));
+            None
+        }
+    }
+}
+
+fn expected_of(f: &GeoField) -> ExpectedField {
+    ExpectedField {
+        total_ut: f.total_ut,
+        dip_deg: f.inclination_deg,
+    }
+}
+
+/// Walks `cfg.sources` in order; the first source that can give a value
+/// wins. The expected field comes from the model at the winner's position,
+/// else at the best known one (fix, configured, persisted).
+pub fn evaluate(cfg: &DeclinationConfig, inp: &ChainInputs) -> Selection {
+    let mut notes = Vec::new();
+    let mut sel = Selection::default();
+    let fix_pos = inp
+        .fix
+        .as_ref()
+        .map(|f| ModelPosition::from_fix(&f.position));
+    let configured = cfg.position.as_ref().map(ModelPosition::from_config);
+    let persisted = inp.last.as_ref().map(ModelPosition::from_stored);
+    let configured_date = cfg.position.as_ref().and_then(|p| p.date.as_deref());
+
+    for name in &cfg.sources {
+        match name {
+            SourceName::Gps => {
+                let (Some(fix), Some(pos)) = (&inp.fix, &fix_pos) else {
+                    continue;
+                };
+                let date = model_date(None, inp.gps_date, inp.system_date, &mut notes);
+                let field = model_at(pos, date, &mut notes);
+                let rmc = fix.magnetic_variation_deg.filter(|_| cfg.use_rmc_variation);
+                let declination = match (rmc, field) {
+                    (Some(v), _) => (v, DeclinationSource::GpsRmc),
+                    (None, Some(f)) => (f.declination_deg, DeclinationSource::GpsModel),
+                    (None, None) => continue,
+                };
+                sel.declination = Some(declination);
+                sel.position = Some(pos.clone());
+                sel.field = field;
+                sel.model_date = date.filter(|_| field.is_some());
+                break;
+            }
+            SourceName::Model => {
+                let (pos, date) = match (&configured, &persisted) {
+                    (Some(p), _) => (
+                        p,
+                        model_date(configured_date, None, inp.system_date, &mut notes),
+                    ),
+                    (None, Some(p)) => (
+                        p,
+                        model_date(None, inp.gps_date, inp.system_date, &mut notes),
+                    ),
+                    (None, None) => continue,
+                };
+                let Some(f) = model_at(pos, date, &mut notes) else {
+                    continue;
+                };
+                sel.declination = Some((f.declination_deg, DeclinationSource::Model));
+                sel.position = Some(pos.clone());
+                sel.field = Some(f);
+                sel.model_date = date;
+                break;
+            }
+            SourceName::Fixed => {
+                if let Some(d) = cfg.fixed_deg {
+                    sel.declination = Some((d, DeclinationSource::Fixed));
+                    break;
+                }
+            }
+        }
+    }
+
+    if sel.field.is_none() {
+        // Fixed, RMC or nothing won: the model still gives the expected
+        // field wherever a position is known.
+        let best = match (&fix_pos, &configured, &persisted) {
+            (Some(p), _, _) => Some((p, None, inp.gps_date)),
+            (None, Some(p), _) => Some((p, configured_date, None)),
+            (None, None, Some(p)) => Some((p, None, inp.gps_date)),
+            _ => None,
+        };
+        if let Some((pos, conf_date, gps_date)) = best {
+            let date = model_date(conf_date, gps_date, inp.system_date, &mut notes);
+            if let Some(f) = model_at(pos, date, &mut notes) {
+                if sel.position.is_none() {
+                    sel.position = Some(pos.clone());
+                }
+                sel.field = Some(f);
+                sel.model_date = date;
+            }
+        }
+    }
+    sel.expected = sel.field.as_ref().map(expected_of);
+    notes.dedup();
+    sel.notes = notes;
+    sel
+}
+
+/// Great-circle distance, km (haversine on a sphere of the mean radius).
+pub fn distance_km(lat1_deg: f64, lon1_deg: f64, lat2_deg: f64, lon2_deg: f64) -> f64 {
+    let (p1, p2) = (lat1_deg.to_radians(), lat2_deg.to_radians());
+    let dp = p2 - p1;
+    let dl = (lon2_deg - lon1_deg).to_radians();
+    let a = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
+    2.0 * EARTH_RADIUS_KM * a.sqrt().min(1.0).asin()
+}
+
+/// Why the chain is evaluated again.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Why {
+    Start,
+    FixAppeared,
+    FixLost,
+    Moved { km: f64 },
+    VariationChanged,
+    Periodic,
+    Reload,
+}
+
+impl std::fmt::Display for Why {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Why::Start => write!(f, "start"),
+            Why::FixAppeared => write!(f, "GPS fix"),
+            Why::FixLost => write!(f, "GPS fix lost"),
+            Why::Moved { km } => write!(f, "moved {km:.1} km"),
+            Why::VariationChanged => write!(f, "GPS variation changed"),
+            Why::Periodic => write!(f, "periodic"),
+            Why::Reload => write!(f, "configuration reloaded"),
+        }
+    }
+}
+
+/// Decides when the chain must be evaluated again. Pure: times are the
+/// caller's monotonic seconds.
+#[derive(Debug, Clone, Default)]
+pub struct Reevaluation {
+    last_s: Option<f64>,
+    had_fix: bool,
+    at: Option<(f64, f64)>,
+    variation_deg: Option<f64>,
+}
+
+impl Reevaluation {
+    /// Whether to evaluate now, and why.
+    pub fn due(&self, now_s: f64, fix: Option<&Fix>) -> Option<Why> {
+        let Some(last_s) = self.last_s else {
+            return Some(Why::Start);
+        };
+        match (self.had_fix, fix) {
+            (false, Some(_)) => return Some(Why::FixAppeared),
+            (true, None) => return Some(Why::FixLost),
+            (true, Some(f)) => {
+                if let Some((lat, lon)) = self.at {
+                    let km = distance_km(lat, lon, f.position.lat_deg, f.position.lon_deg);
+                    if km > MOVE_KM {
+                        return Some(Why::Moved { km });
+                    }
+                }
+                if f.magnetic_variation_deg != self.variation_deg {
+                    return Some(Why::VariationChanged);
+                }
+            }
+            (false, None) => {}
+        }
+        (now_s - last_s >= REEVALUATE_S).then_some(Why::Periodic)
+    }
+
+    /// Records an evaluation at `now_s` with this fix.
+    pub fn done(&mut self, now_s: f64, fix: Option<&Fix>) {
+        self.last_s = Some(now_s);
+        self.had_fix = fix.is_some();
+        self.at = fix.map(|f| (f.position.lat_deg, f.position.lon_deg));
+        self.variation_deg = fix.and_then(|f| f.magnetic_variation_deg);
+    }
+}
+
+/// Decides when the last position is written. Pure: times are the
+/// caller's monotonic seconds.
+#[derive(Debug, Clone)]
+pub struct PersistPolicy {
+    interval_s: f64,
+    last_attempt_s: Option<f64>,
+    saved: Option<(f64, f64, f64)>,
+}
+
+impl PersistPolicy {
+    pub fn new(interval_s: f64, loaded: Option<&StoredPosition>) -> PersistPolicy {
+        PersistPolicy {
+            interval_s,
+            last_attempt_s: None,
+            saved: loaded.map(|p| (p.lat_deg, p.lon_deg, p.alt_m)),
+        }
+    }
+
+    /// Whether `pos` should be written now: it differs from what was
+    /// written, and this is the first write, the interval has passed, the
+    /// fix was just lost, or the daemon is stopping.
+    pub fn due(&self, now_s: f64, pos: &StoredPosition, urgent: bool) -> bool {
+        if self.saved == Some((pos.lat_deg, pos.lon_deg, pos.alt_m)) {
+            return false;
+        }
+        urgent
+            || self
+                .last_attempt_s
+                .is_none_or(|t| now_s - t >= self.interval_s)
+    }
+
+    /// Records an attempt (a failed one waits for the next interval too).
+    pub fn attempted(&mut self, now_s: f64, pos: &StoredPosition, ok: bool) {
+        self.last_attempt_s = Some(now_s);
+        if ok {
+            self.saved = Some((pos.lat_deg, pos.lon_deg, pos.alt_m));
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// compassctl model
+// ---------------------------------------------------------------------------
+
+/// `compassctl model`'s report: the model at one place and date. Angles in
+/// degrees (0.01), field components in nanotesla (0.1), as the WMM's own
+/// test tables give them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelReport {
+    /// "WMM2025".
+    pub model: String,
+    pub model_epoch: i32,
+    pub date: String,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_km: f64,
+    /// East positive.
+    pub declination_deg: f64,
+    /// "E", "W", or "" for zero.
+    pub declination_dir: &'static str,
+    pub declination_sigma_deg: f64,
+    /// Down positive.
+    pub inclination_deg: f64,
+    pub inclination_sigma_deg: f64,
+    pub total_nt: f64,
+    pub horizontal_nt: f64,
+    pub north_nt: f64,
+    pub east_nt: f64,
+    pub down_nt: f64,
+    /// "caution" or "blackout" near the magnetic poles, else null.
+    pub pole_zone: Option<&'static str>,
+}
+
+/// The model at a place and date, for `compassctl model`.
+pub fn model_report(
+    lat_deg: f64,
+    lon_deg: f64,
+    alt_km: f64,
+    date: Date,
+) -> Result<ModelReport, GeomagError> {
+    let f = geomag::field_at(lat_deg, lon_deg, alt_km, date)?;
+    let nt = |ut: f64| round_to(ut * 1000.0, 0.1);
+    let d = round_to(f.declination_deg, 0.01);
+    Ok(ModelReport {
+        model: format!("WMM{}", f.model_epoch_year),
+        model_epoch: f.model_epoch_year,
+        date: date.to_string(),
+        lat_deg,
+        lon_deg,
+        alt_km,
+        declination_deg: d,
+        declination_dir: if d > 0.0 {
+            "E"
+        } else if d < 0.0 {
+            "W"
+        } else {
+            ""
+        },
+        declination_sigma_deg: round_to(f.declination_sigma_deg, 0.01),
+        inclination_deg: round_to(f.inclination_deg, 0.01),
+        inclination_sigma_deg: round_to(f.inclination_sigma_deg, 0.01),
+        total_nt: nt(f.total_ut),
+        horizontal_nt: nt(f.horizontal_ut),
+        north_nt: nt(f.north_ut),
+        east_nt: nt(f.east_ut),
+        down_nt: nt(f.down_ut),
+        pole_zone: f.pole_zone.map(|z| match z {
+            PoleZone::Caution => "caution",
+            PoleZone::Blackout => "blackout",
+        }),
+    })
+}
+
+fn hemisphere(v: f64, pos: char, neg: char) -> String {
+    format!("{:.4} {}", v.abs(), if v < 0.0 { neg } else { pos })
+}
+
+impl ModelReport {
+    /// Readable lines, units named.
+    pub fn text(&self) -> String {
+        let dec_words = match self.declination_dir {
+            "E" => format!("{:.2} E, east of true north", self.declination_deg.abs()),
+            "W" => format!("{:.2} W, west of true north", self.declination_deg.abs()),
+            _ => "none".to_string(),
+        };
+        let mut s = format!(
+            "World Magnetic Model {} at {}, {}, {} km above the WGS 84 ellipsoid, on {}\n",
+            self.model,
+            hemisphere(self.lat_deg, 'N', 'S'),
+            hemisphere(self.lon_deg, 'E', 'W'),
+            self.alt_km,
+            self.date
+        );
+        s.push_str(&format!(
+            "declination  {:+8.2} deg ({dec_words}), +-{:.2} deg (1 sigma)\n",
+            self.declination_deg, self.declination_sigma_deg
+        ));
+        s.push_str(&format!(
+            "inclination  {:+8.2} deg ({}), +-{:.2} deg (1 sigma)\n",
+            self.inclination_deg,
+            if self.inclination_deg < 0.0 {
+                "field points up"
+            } else {
+                "field points down"
+            },
+            self.inclination_sigma_deg
+        ));
+        for (name, v) in [
+            ("total", self.total_nt),
+            ("horizontal", self.horizontal_nt),
+            ("north (X)", self.north_nt),
+            ("east (Y)", self.east_nt),
+            ("down (Z)", self.down_nt),
+        ] {
+            s.push_str(&format!("{name:<12} {v:9.1} nT\n"));
+        }
+        match self.pole_zone {
+            Some("blackout") => s.push_str(
+                "warning: blackout zone (horizontal field below 2000 nT): a magnetic compass is unreliable here\n",
+            ),
+            Some(_) => s.push_str(
+                "caution: horizontal field below 6000 nT: use a magnetic compass with caution\n",
+            ),
+            None => {}
+        }
+        s
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The shell: GPS reader, chain, persistence, STATUS
+// ---------------------------------------------------------------------------
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The system's UTC date (the shell's clock).
+pub fn system_date() -> Date {
+    OffsetDateTime::now_utc().date()
+}
+
+#[derive(Debug, Clone, Default)]
+struct GpsSnap {
+    counters: GpsCounters,
+    fix: Option<Fix>,
+    last_fix_at: Option<Instant>,
+    last_position: Option<Position>,
+    utc: Option<String>,
+    last_rejected: Option<String>,
+}
+
+/// The GPS as `STATUS` sees it, shared with the `geo` thread.
+#[derive(Debug)]
+pub struct GpsShared {
+    source: String,
+    line: Arc<Mutex<LineStatus>>,
+    snap: Mutex<GpsSnap>,
+    started: Instant,
+}
+
+impl GpsShared {
+    fn link(&self) -> LineStatus {
+        lock(&self.line).clone()
+    }
+
+    /// The `gps` object of `STATUS`.
+    pub fn status(&self) -> GpsStatus {
+        let l = self.link();
+        let s = lock(&self.snap).clone();
+        let fix_age_s = s
+            .last_fix_at
+            .map(|t| round_to(t.elapsed().as_secs_f64(), 0.01));
+        let fix = s.fix.as_ref();
+        GpsStatus {
+            source: self.source.clone(),
+            state: l.state.as_str().to_string(),
+            fix: fix.is_some(),
+            fix_age_s,
+            lat_deg: s.last_position.map(|p| p.lat_deg),
+            lon_deg: s.last_position.map(|p| p.lon_deg),
+            alt_msl_m: s.last_position.and_then(|p| p.alt_msl_m),
+            utc: s.utc.clone(),
+            sog_mps: fix.and_then(|f| f.sog_mps).map(|v| round_to(v, 0.01)),
+            cog_deg: fix.and_then(|f| f.cog_deg),
+            variation_deg: fix.and_then(|f| f.magnetic_variation_deg),
+            sentences: s.counters.ok,
+            no_fix: s.counters.no_fix,
+            unsupported: s.counters.unsupported,
+            bad_checksum: s.counters.bad_checksum,
+            garbage: s.counters.garbage + l.garbage,
+            too_long: s.counters.too_long + l.too_long,
+            lines: l.lines,
+            link_errors: l.errors,
+            reopen_attempts: l.reopen_attempts,
+            opens: l.opens,
+            last_error: l.last_error.clone(),
+            last_rejected: s.last_rejected.clone(),
+        }
+    }
+
+    /// The `gps` entry of `STATUS.sensors.devices`: "ok" with a fix,
+    /// "degraded" when the port is open without a fix, "missing" while it
+    /// is being reopened.
+    pub fn device(&self) -> DeviceStatus {
+        let g = self.status();
+        let snap_fix_at = lock(&self.snap).last_fix_at;
+        DeviceStatus {
+            role: "gps".into(),
+            device: g.source.clone(),
+            state: match (g.state.as_str(), g.fix) {
+                ("open", true) => "ok",
+                ("open", false) => "degraded",
+                _ => "missing",
+            }
+            .into(),
+            last_good_s: snap_fix_at.map(|t| {
+                round_to(
+                    t.saturating_duration_since(self.started).as_secs_f64(),
+                    0.01,
+                )
+            }),
+            errors: g.bad_checksum + g.garbage + g.too_long + g.link_errors,
+            reopen_attempts: g.reopen_attempts,
+            last_error: g.last_error.or(g.last_rejected),
+        }
+    }
+}
+
+enum GeoEvent {
+    Line(linein::Line),
+    Reload(DeclinationConfig),
+    Stop,
+}
+
+/// Sends configuration changes to the running chain.
+#[derive(Debug, Clone)]
+pub struct GeoHandle {
+    tx: Option<mpsc::Sender<GeoEvent>>,
+}
+
+impl std::fmt::Debug for GeoEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            GeoEvent::Line(_) => "Line",
+            GeoEvent::Reload(_) => "Reload",
+            GeoEvent::Stop => "Stop",
+        })
+    }
+}
+
+impl GeoHandle {
+    /// Applies a new `[declination]` (SIGHUP).
+    pub fn reload(&self, cfg: DeclinationConfig) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.send(GeoEvent::Reload(cfg));
+        }
+    }
+}
+
+/// The declination chain and the GPS input, before and while running.
+pub struct GeoService {
+    decl: DeclinationConfig,
+    gps_cfg: GpsConfig,
+    state_dir: PathBuf,
+    loaded: Option<StoredPosition>,
+    initial: Selection,
+    running: Option<Running>,
+}
+
+struct Running {
+    tx: mpsc::Sender<GeoEvent>,
+    reader: Option<linein::LineReaderHandle>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl GeoService {
+    /// Loads the persisted position and evaluates the chain once (no fix
+    /// yet), so the first report already carries the declination.
+    pub fn new(cfg: &Config) -> GeoService {
+        let state_dir = cfg.daemon.state_dir.clone();
+        let loaded = match store::load_position(&state_dir) {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!("last GPS position not used: {e}; waiting for a fix");
+                None
+            }
+        };
+        let inputs = ChainInputs {
+            fix: None,
+            last: loaded.clone(),
+            gps_date: None,
+            system_date: Some(system_date()),
+        };
+        let initial = evaluate(&cfg.declination, &inputs);
+        for n in &initial.notes {
+            tracing::warn!("declination: {n}");
+        }
+        GeoService {
+            decl: cfg.declination.clone(),
+            gps_cfg: cfg.gps.clone(),
+            state_dir,
+            loaded,
+            initial,
+            running: None,
+        }
+    }
+
+    /// The chain's verdict at start.
+    pub fn initial(&self) -> &Selection {
+        &self.initial
+    }
+
+    /// Starts the GPS reader (when configured) and the `geo` thread, which
+    /// sends its commands to the acquisition and its view to `shared`.
+    pub fn start(
+        &mut self,
+        commands: mpsc::Sender<CoreCommand>,
+        shared: Arc<Shared>,
+    ) -> std::io::Result<GeoHandle> {
+        let (tx, rx) = mpsc::channel::<GeoEvent>();
+        let mut reader = None;
+        let mut gps_shared = None;
+        if let Some(src) = self.gps_cfg.line_source() {
+            let line_tx = tx.clone();
+            let describe = src.describe();
+            let h = linein::spawn_line_reader("gps", src, move |line| {
+                let _ = line_tx.send(GeoEvent::Line(line));
+            })
+            .map_err(std::io::Error::other)?;
+            let g = Arc::new(GpsShared {
+                source: describe.clone(),
+                line: h.status_handle(),
+                snap: Mutex::new(GpsSnap::default()),
+                started: shared.started,
+            });
+            let _ = shared.gps.set(g.clone());
+            gps_shared = Some(g);
+            reader = Some(h);
+            tracing::info!(source = %describe, "GPS input");
+        }
+        let worker = Worker {
+            decl: self.decl.clone(),
+            max_age_s: self.gps_cfg.max_age_s,
+            state_dir: self.state_dir.clone(),
+            gps: GpsState::new(),
+            gps_shared,
+            loaded: self.loaded.clone(),
+            last_fix_wall: None,
+            persist: PersistPolicy::new(self.gps_cfg.persist_interval_s, self.loaded.as_ref()),
+            reeval: Reevaluation::default(),
+            current: self.initial.clone(),
+            last_notes: self.initial.notes.clone(),
+            commands,
+            shared,
+            t0: Instant::now(),
+            gps_configured: reader.is_some(),
+        };
+        let thread = std::thread::Builder::new()
+            .name("geo".into())
+            .spawn(move || worker.run(rx))?;
+        self.running = Some(Running {
+            tx: tx.clone(),
+            reader,
+            thread,
+        });
+        Ok(GeoHandle { tx: Some(tx) })
+    }
+
+    /// Stops the reader, then the thread, which writes the last position.
+    /// Blocks (a file write): call it off the async runtime.
+    pub fn stop(&mut self) {
+        if let Some(mut r) = self.running.take() {
+            if let Some(mut h) = r.reader.take() {
+                h.stop();
+            }
+            let _ = r.tx.send(GeoEvent::Stop);
+            if r.thread.join().is_err() {
+                tracing::error!("geo thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for GeoService {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+struct Worker {
+    decl: DeclinationConfig,
+    max_age_s: f64,
+    state_dir: PathBuf,
+    gps: GpsState,
+    gps_shared: Option<Arc<GpsShared>>,
+    loaded: Option<StoredPosition>,
+    /// Wall-clock time of the last fix, for the persisted `when`.
+    last_fix_wall: Option<OffsetDateTime>,
+    persist: PersistPolicy,
+    reeval: Reevaluation,
+    current: Selection,
+    last_notes: Vec<String>,
+    commands: mpsc::Sender<CoreCommand>,
+    shared: Arc<Shared>,
+    t0: Instant,
+    gps_configured: bool,
+}
+
+impl Worker {
+    fn now_s(&self) -> f64 {
+        self.t0.elapsed().as_secs_f64()
+    }
+
+    fn run(mut self, rx: mpsc::Receiver<GeoEvent>) {
+        // The start's verdict was applied with the core's configuration.
+        self.reeval.done(self.now_s(), None);
+        self.publish_status();
+        let mut last_fix_at: Option<Instant> = None;
+        loop {
+            let mut force = None;
+            match rx.recv_timeout(TICK) {
+                Ok(GeoEvent::Line(line)) => {
+                    let now_s = line.t.saturating_duration_since(self.t0).as_secs_f64();
+                    match self.gps.handle_line(&line.text, now_s) {
+                        Ok(Some(u)) => {
+                            if u.has_fix {
+                                last_fix_at = Some(line.t);
+                                self.last_fix_wall = Some(OffsetDateTime::now_utc());
+                                if let (GpsSentence::Rmc, Some(sog_mps)) = (u.sentence, u.sog_mps) {
+                                    let _ = self.commands.send(CoreCommand::Motion(MotionAid {
+                                        sog_mps,
+                                        cog_deg: u.cog_deg,
+                                    }));
+                                }
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            tracing::debug!("GPS line dropped: {e}");
+                            if let Some(g) = &self.gps_shared {
+                                lock(&g.snap).last_rejected = Some(e.to_string());
+                            }
+                        }
+                    }
+                }
+                Ok(GeoEvent::Reload(cfg)) => {
+                    self.decl = cfg;
+                    force = Some(Why::Reload);
+                }
+                Ok(GeoEvent::Stop) | Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+            }
+            let now_s = self.now_s();
+            let fix = self.gps.fix(now_s, self.max_age_s);
+            let why = force.or_else(|| self.reeval.due(now_s, fix.as_ref()));
+            if let Some(why) = why {
+                if why == Why::FixLost {
+                    self.save(now_s, true);
+                }
+                self.evaluate(now_s, fix.as_ref(), why);
+            }
+            if fix.is_some() {
+                self.save(now_s, false);
+            }
+            if let Some(g) = &self.gps_shared {
+                let mut s = lock(&g.snap);
+                s.counters = self.gps.counters();
+                s.fix = fix;
+                s.last_fix_at = last_fix_at;
+                s.last_position = self.gps.last_position();
+                s.utc = self.gps.utc().map(|t| t.to_string());
+            }
+        }
+        let now_s = self.now_s();
+        self.save(now_s, true);
+    }
+
+    /// The last GPS position as it would be stored.
+    fn last_stored(&self) -> Option<StoredPosition> {
+        let p = self.gps.last_position()?;
+        let when = self
+            .last_fix_wall
+            .unwrap_or_else(OffsetDateTime::now_utc)
+            .format(&time::format_description::well_known::Rfc3339)
+            .ok()?;
+        Some(StoredPosition {
+            lat_deg: p.lat_deg,
+            lon_deg: p.lon_deg,
+            alt_m: p.height_above_ellipsoid_km() * 1000.0,
+            when,
+        })
+    }
+
+    fn save(&mut self, now_s: f64, urgent: bool) {
+        let Some(pos) = self.last_stored() else {
+            return;
+        };
+        if !self.persist.due(now_s, &pos, urgent) {
+            return;
+        }
+        let result = std::fs::create_dir_all(&self.state_dir)
+            .map_err(|e| {
+                format!(
+                    "state dir {}: cannot create: {}",
+                    self.state_dir.display(),
+                    super::config::io_message(&e)
+                )
+            })
+            .and_then(|_| {
+                store::save_position(
+                    &self.state_dir,
+                    pos.lat_deg,
+                    pos.lon_deg,
+                    pos.alt_m,
+                    &pos.when,
+                )
+                .map_err(|e| e.to_string())
+            });
+        match &result {
+            Ok(()) => tracing::debug!(
+                "last GPS position {:.5}, {:.5} saved in {}",
+                pos.lat_deg,
+                pos.lon_deg,
+                self.state_dir.display()
+            ),
+            Err(e) => tracing::warn!("cannot save the last GPS position: {e}"),
+        }
+        self.persist.attempted(now_s, &pos, result.is_ok());
+    }
+
+    fn evaluate(&mut self, now_s: f64, fix: Option<&Fix>, why: Why) {
+        let inputs = ChainInputs {
+            fix: fix.cloned(),
+            last: self.last_stored().or_else(|| self.loaded.clone()),
+            gps_date: self.gps.utc().map(|t| t.date()),
+            system_date: Some(system_date()),
+        };
+        let sel = evaluate(&self.decl, &inputs);
+        self.reeval.done(now_s, fix);
+        if sel.notes != self.last_notes {
+            for n in &sel.notes {
+                tracing::warn!("declination: {n}");
+            }
+            self.last_notes = sel.notes.clone();
+        }
+        if sel.declination != self.current.declination {
+            match sel.declination {
+                Some((d, src)) => tracing::info!(
+                    "declination {d:+.2} deg from {} ({why})",
+                    serde_json::to_value(src)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_string))
+                        .unwrap_or_default()
+                ),
+                None => tracing::info!("declination unknown ({why})"),
+            }
+            let _ = self
+                .commands
+                .send(CoreCommand::SetDeclination(sel.declination));
+        }
+        if sel.expected.is_some() && sel.expected != self.current.expected {
+            let _ = self
+                .commands
+                .send(CoreCommand::SetExpectedField(sel.expected));
+        }
+        if why == Why::FixLost && self.gps_configured {
+            tracing::info!("GPS fix lost");
+        }
+        self.current = sel;
+        self.publish_status();
+    }
+
+    fn publish_status(&self) {
+        lock(&self.shared.live).declination = self.current.status();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use time::Month;
+
+    fn date(y: i32, m: Month, d: u8) -> Date {
+        match Date::from_calendar_date(y, m, d) {
+            Ok(d) => d,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    fn fix_at(lat_deg: f64, lon_deg: f64, variation: Option<f64>) -> Fix {
+        Fix {
+            position: Position {
+                lat_deg,
+                lon_deg,
+                alt_msl_m: Some(-4.0),
+                geoid_separation_m: Some(46.8),
+            },
+            age_s: 0.5,
+            utc: None,
+            sog_mps: Some(2.9),
+            cog_deg: Some(230.5),
+            magnetic_variation_deg: variation,
+        }
+    }
+
+    fn stored(lat_deg: f64, lon_deg: f64) -> StoredPosition {
+        StoredPosition {
+            lat_deg,
+            lon_deg,
+            alt_m: 0.0,
+            when: "2026-12-01T10:00:00Z".into(),
+        }
+    }
+
+    fn wmm(lat: f64, lon: f64, alt_km: f64, d: Date) -> GeoField {
+        match geomag::field_at(lat, lon, alt_km, d) {
+            Ok(f) => f,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    const TODAY: (i32, Month, u8) = (2026, Month::December, 14);
+
+    fn today() -> Date {
+        date(TODAY.0, TODAY.1, TODAY.2)
+    }
+
+    #[test]
+    fn gps_fix_wins_with_the_model_at_the_fix() {
+        let cfg = DeclinationConfig {
+            fixed_deg: Some(-3.0),
+            ..DeclinationConfig::default()
+        };
+        let inp = ChainInputs {
+            fix: Some(fix_at(52.85, 5.31, Some(1.4))),
+            last: Some(stored(50.8, -1.3)),
+            gps_date: Some(date(2026, Month::June, 1)),
+            system_date: Some(today()),
+        };
+        let sel = evaluate(&cfg, &inp);
+        // The receiver's date is inside the model: it is the model's date.
+        let f = wmm(
+            52.85,
+            5.31,
+            (46.8 - 4.0) / 1000.0,
+            date(2026, Month::June, 1),
+        );
+        assert_eq!(
+            sel.declination,
+            Some((f.declination_deg, DeclinationSource::GpsModel))
+        );
+        // IJsselmeer in 2026: a little over 2 degrees east.
+        assert!((2.0..3.5).contains(&f.declination_deg), "{f:?}");
+        assert_eq!(
+            sel.expected,
+            Some(ExpectedField {
+                total_ut: f.total_ut,
+                dip_deg: f.inclination_deg
+            })
+        );
+        let pos = sel
+            .position
+            .clone()
+            .unwrap_or_else(|| panic!("no position"));
+        assert_eq!(pos.origin, PositionOrigin::Gps);
+        assert!((pos.alt_km - 0.0428).abs() < 1e-12);
+        assert!(sel.notes.is_empty(), "{:?}", sel.notes);
+        let st = sel.status();
+        assert_eq!(st.source, DeclinationSource::GpsModel);
+        assert_eq!(st.model.as_deref(), Some("WMM2025"));
+        assert_eq!(st.model_epoch, Some(2025));
+        assert_eq!(st.model_date.as_deref(), Some("2026-06-01"));
+        assert_eq!(st.position.map(|p| p.origin), Some("gps".to_string()));
+    }
+
+    #[test]
+    fn rmc_variation_only_when_configured() {
+        let inp = ChainInputs {
+            fix: Some(fix_at(52.85, 5.31, Some(1.4))),
+            system_date: Some(today()),
+            ..ChainInputs::default()
+        };
+        let cfg = DeclinationConfig {
+            use_rmc_variation: true,
+            ..DeclinationConfig::default()
+        };
+        let sel = evaluate(&cfg, &inp);
+        assert_eq!(sel.declination, Some((1.4, DeclinationSource::GpsRmc)));
+        // The model still gives the expected field at the fix.
+        let f = wmm(52.85, 5.31, 0.0428, today());
+        assert_eq!(sel.expected.map(|e| e.total_ut), Some(f.total_ut));
+        // A receiver that sends no variation: the model at the fix.
+        let inp = ChainInputs {
+            fix: Some(fix_at(52.85, 5.31, None)),
+            ..inp
+        };
+        assert_eq!(
+            evaluate(&cfg, &inp).declination.map(|d| d.1),
+            Some(DeclinationSource::GpsModel)
+        );
+    }
+
+    #[test]
+    fn a_gps_date_outside_the_model_uses_the_system_date_and_says_so() {
+        let inp = ChainInputs {
+            fix: Some(fix_at(52.85, 5.31, None)),
+            gps_date: Some(date(2018, Month::August, 20)),
+            system_date: Some(today()),
+            ..ChainInputs::default()
+        };
+        let sel = evaluate(&DeclinationConfig::default(), &inp);
+        let f = wmm(52.85, 5.31, 0.0428, today());
+        assert_eq!(
+            sel.declination,
+            Some((f.declination_deg, DeclinationSource::GpsModel))
+        );
+        assert_eq!(sel.model_date, Some(today()));
+        assert_eq!(
+            sel.notes,
+            vec!["the GPS date 2018-08-20 is outside the World Magnetic Model's validity (2020-01-01 to 2029-12-31); using the system date 2026-12-14".to_string()]
+        );
+        // Both dates outside: the GPS source cannot give a value; fixed wins.
+        let inp = ChainInputs {
+            system_date: Some(date(2031, Month::January, 1)),
+            ..inp
+        };
+        let cfg = DeclinationConfig {
+            fixed_deg: Some(2.0),
+            ..DeclinationConfig::default()
+        };
+        let sel = evaluate(&cfg, &inp);
+        assert_eq!(sel.declination, Some((2.0, DeclinationSource::Fixed)));
+        assert_eq!(sel.expected, None);
+        assert!(
+            sel.notes
+                .iter()
+                .any(|n| n.contains("date 2031-01-01 is outside")),
+            "{:?}",
+            sel.notes
+        );
+    }
+
+    #[test]
+    fn without_a_fix_the_model_uses_the_configured_then_the_persisted_position() {
+        let last = stored(52.85, 5.31);
+        let inp = ChainInputs {
+            last: Some(last.clone()),
+            system_date: Some(today()),
+            ..ChainInputs::default()
+        };
+        let sel = evaluate(&DeclinationConfig::default(), &inp);
+        let f = wmm(52.85, 5.31, 0.0, today());
+        assert_eq!(
+            sel.declination,
+            Some((f.declination_deg, DeclinationSource::Model))
+        );
+        let st = sel.status();
+        let p = st.position.unwrap_or_else(|| panic!("no position"));
+        assert_eq!(p.origin, "persisted");
+        assert_eq!(p.when.as_deref(), Some("2026-12-01T10:00:00Z"));
+        // A configured position (Boston, with its own date) comes first.
+        let cfg = DeclinationConfig {
+            position: Some(PositionConfig {
+                lat_deg: 42.36,
+                lon_deg: -71.06,
+                alt_km: 0.0,
+                date: Some("2025-01-01".into()),
+            }),
+            ..DeclinationConfig::default()
+        };
+        let sel = evaluate(&cfg, &inp);
+        let boston = wmm(42.36, -71.06, 0.0, date(2025, Month::January, 1));
+        assert_eq!(
+            sel.declination,
+            Some((boston.declination_deg, DeclinationSource::Model))
+        );
+        // West declination is negative: about 14 degrees W in 2025.
+        assert!(
+            (-15.0..-13.0).contains(&boston.declination_deg),
+            "{boston:?}"
+        );
+        assert_eq!(sel.model_date, Some(date(2025, Month::January, 1)));
+    }
+
+    #[test]
+    fn order_is_respected_and_unlisted_sources_never_apply() {
+        let inp = ChainInputs {
+            fix: Some(fix_at(52.85, 5.31, None)),
+            last: Some(stored(50.8, -1.3)),
+            system_date: Some(today()),
+            ..ChainInputs::default()
+        };
+        let cfg = DeclinationConfig {
+            sources: vec![SourceName::Fixed, SourceName::Gps],
+            fixed_deg: Some(-0.5),
+            ..DeclinationConfig::default()
+        };
+        let sel = evaluate(&cfg, &inp);
+        assert_eq!(sel.declination, Some((-0.5, DeclinationSource::Fixed)));
+        // The expected field comes from the model at the fix all the same.
+        let f = wmm(52.85, 5.31, 0.0428, today());
+        assert_eq!(sel.expected.map(|e| e.dip_deg), Some(f.inclination_deg));
+        assert_eq!(sel.position.map(|p| p.origin), Some(PositionOrigin::Gps));
+        // Only "model" listed, with a fix and a fixed value: the model at
+        // the persisted position.
+        let cfg = DeclinationConfig {
+            sources: vec![SourceName::Model],
+            fixed_deg: Some(-0.5),
+            ..DeclinationConfig::default()
+        };
+        assert_eq!(
+            evaluate(&cfg, &inp).declination.map(|d| d.1),
+            Some(DeclinationSource::Model)
+        );
+        // Nothing listed: unknown.
+        let cfg = DeclinationConfig {
+            sources: vec![],
+            fixed_deg: Some(-0.5),
+            ..DeclinationConfig::default()
+        };
+        assert_eq!(evaluate(&cfg, &inp).declination, None);
+        // Nothing known at all: unknown, no expected field.
+        let sel = evaluate(&DeclinationConfig::default(), &ChainInputs::default());
+        assert_eq!(sel, Selection::default());
+    }
+
+    #[test]
+    fn distances() {
+        // One minute of latitude is one nautical mile (1.852 km) on the
+        // mean sphere within 0.1 %.
+        let d = distance_km(52.0, 5.0, 52.0 + 1.0 / 60.0, 5.0);
+        assert!((d - 1.853).abs() < 0.002, "{d}");
+        assert_eq!(distance_km(10.0, 20.0, 10.0, 20.0), 0.0);
+        // Antipodes: half the circumference.
+        let half = distance_km(0.0, 0.0, 0.0, 180.0);
+        assert!((half - std::f64::consts::PI * EARTH_RADIUS_KM).abs() < 1e-9);
+    }
+
+    #[test]
+    fn reevaluation_triggers() {
+        let mut r = Reevaluation::default();
+        assert_eq!(r.due(0.0, None), Some(Why::Start));
+        r.done(0.0, None);
+        assert_eq!(r.due(10.0, None), None);
+        let f = fix_at(52.85, 5.31, None);
+        assert_eq!(r.due(10.0, Some(&f)), Some(Why::FixAppeared));
+        r.done(10.0, Some(&f));
+        assert_eq!(r.due(11.0, Some(&f)), None);
+        // 0.9 km north: not yet; 1.1 km: moved.
+        let near = fix_at(52.85 + 0.9 / 111.2, 5.31, None);
+        assert_eq!(r.due(12.0, Some(&near)), None);
+        let far = fix_at(52.85 + 1.1 / 111.2, 5.31, None);
+        match r.due(12.0, Some(&far)) {
+            Some(Why::Moved { km }) => assert!((km - 1.1).abs() < 0.01, "{km}"),
+            other => panic!("{other:?}"),
+        }
+        let var = fix_at(52.85, 5.31, Some(1.4));
+        assert_eq!(r.due(12.0, Some(&var)), Some(Why::VariationChanged));
+        assert_eq!(r.due(10.0 + REEVALUATE_S - 0.1, Some(&f)), None);
+        assert_eq!(r.due(10.0 + REEVALUATE_S, Some(&f)), Some(Why::Periodic));
+        assert_eq!(r.due(13.0, None), Some(Why::FixLost));
+        r.done(13.0, None);
+        assert_eq!(r.due(14.0, None), None);
+    }
+
+    #[test]
+    fn persistence_policy() {
+        let a = stored(52.85, 5.31);
+        let b = stored(52.86, 5.31);
+        let mut p = PersistPolicy::new(600.0, None);
+        // First fix: written at once.
+        assert!(p.due(5.0, &a, false));
+        p.attempted(5.0, &a, true);
+        // Same position: never again, not even when urgent.
+        assert!(!p.due(1000.0, &a, true));
+        // Moved: waits for the interval unless urgent.
+        assert!(!p.due(604.0, &b, false));
+        assert!(p.due(604.0, &b, true));
+        assert!(p.due(605.0, &b, false));
+        // A failed write waits for the next interval, then retries.
+        p.attempted(605.0, &b, false);
+        assert!(!p.due(606.0, &b, false));
+        assert!(p.due(1205.0, &b, false));
+        // What was loaded at start counts as written.
+        let p = PersistPolicy::new(600.0, Some(&a));
+        assert!(!p.due(0.0, &a, true));
+    }
+
+    fn cfg_with(text: &str) -> Vec<String> {
+        let src = super::super::config::ConfigSource {
+            name: "t.toml".into(),
+            path: None,
+            text: text.into(),
+        };
+        match super::super::config::load(src, &[]) {
+            Ok(l) => l.problems().iter().map(|p| p.to_string()).collect(),
+            Err(e) => e.lines(),
+        }
+    }
+
+    #[test]
+    fn configuration_checks_name_the_key() {
+        assert_eq!(
+            cfg_with("[declination]\nsources = [\"gps\", \"fixed\", \"gps\"]\n"),
+            vec!["t.toml:2: declination.sources: \"gps\" is listed twice"]
+        );
+        let e = cfg_with("[declination]\nsources = [\"compass\"]\n");
+        assert_eq!(e.len(), 1);
+        assert!(
+            e[0].starts_with("t.toml:2: declination.sources: unknown variant `compass`"),
+            "{e:?}"
+        );
+        assert_eq!(
+            cfg_with("[declination.position]\nlat_deg = 91.0\nlon_deg = 5.0\ndate = \"2035-01-01\"\n"),
+            vec![
+                "t.toml:2: declination.position.lat_deg: 91 is outside [-90, 90] deg",
+                "t.toml:4: declination.position.date: 2035-01-01 is outside the World Magnetic Model's validity (2020-01-01 to 2029-12-31)",
+            ]
+        );
+        let e = cfg_with("[declination.position]\nlon_deg = 5.0\n");
+        assert!(e[0].contains("missing field `lat_deg`"), "{e:?}");
+        assert_eq!(
+            cfg_with("[gps]\nserial = \"/dev/ttyUSB0\"\ntcp = \"localhost:2947\"\nbaud = 4801\nmax_age_s = 0\n"),
+            vec![
+                "t.toml:1: gps: gps.serial (/dev/ttyUSB0) and gps.tcp (localhost:2947) are both set; use one",
+                "t.toml:4: gps.baud: 4801 is not one of 1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200",
+                "t.toml:5: gps.max_age_s: 0 is outside (0, 3600] s",
+            ]
+        );
+        assert_eq!(
+            cfg_with("[gps]\ntcp = \"gpsd\"\n"),
+            vec!["t.toml:2: gps.tcp: \"gpsd\" is not an address like \"127.0.0.1:10111\""]
+        );
+        assert!(cfg_with(
+            "[gps]\ntcp = \"gps.local:10110\"\n[declination]\nuse_rmc_variation = true\n"
+        )
+        .is_empty());
+    }
+
+    #[test]
+    fn model_report_units_and_words() {
+        let r = match model_report(80.0, 0.0, 0.0, date(2025, Month::January, 1)) {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(r.model, "WMM2025");
+        assert_eq!(r.declination_dir, "E");
+        assert_eq!(r.pole_zone, None);
+        let t = r.text();
+        assert!(t.contains("(1.28 E, east of true north)"), "{t}");
+        assert!(t.starts_with(
+            "World Magnetic Model WMM2025 at 80.0000 N, 0.0000 E, 0 km above the WGS 84 ellipsoid, on 2025-01-01\n"
+        ), "{t}");
+        let w = match model_report(42.36, -71.06, 0.0, date(2025, Month::January, 1)) {
+            Ok(r) => r,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(w.declination_dir, "W");
+        assert!(w.declination_deg < 0.0);
+        assert!(w.text().contains("W, west of true north"), "{}", w.text());
+    }
+}
