@@ -11,7 +11,8 @@
 //!   expected field of the disturbance detector;
 //! - when the chain is evaluated again ([`Reevaluation`], pure): a fix
 //!   appearing or going stale, a move of more than [`MOVE_KM`], the
-//!   receiver's variation changing, every [`REEVALUATE_S`], a reload;
+//!   receiver's variation changing (with `use_rmc_variation`), the
+//!   receiver's date changing, every [`REEVALUATE_S`], a reload;
 //! - when the last position is written to the state directory
 //!   ([`PersistPolicy`], pure): at the first fix, every
 //!   `gps.persist_interval_s` while it moves, when the fix is lost, and at
@@ -617,6 +618,7 @@ pub enum Why {
     FixLost,
     Moved { km: f64 },
     VariationChanged,
+    DateChanged,
     Periodic,
     Reload,
 }
@@ -629,6 +631,7 @@ impl std::fmt::Display for Why {
             Why::FixLost => write!(f, "GPS fix lost"),
             Why::Moved { km } => write!(f, "moved {km:.1} km"),
             Why::VariationChanged => write!(f, "GPS variation changed"),
+            Why::DateChanged => write!(f, "GPS date changed"),
             Why::Periodic => write!(f, "periodic"),
             Why::Reload => write!(f, "configuration reloaded"),
         }
@@ -643,14 +646,26 @@ pub struct Reevaluation {
     had_fix: bool,
     at: Option<(f64, f64)>,
     variation_deg: Option<f64>,
+    gps_date: Option<Date>,
 }
 
 impl Reevaluation {
-    /// Whether to evaluate now, and why.
-    pub fn due(&self, now_s: f64, fix: Option<&Fix>) -> Option<Why> {
+    /// Whether to evaluate now, and why. `watch_variation`: the receiver's
+    /// variation is in use, so a change of it matters. `gps_date`: the
+    /// receiver's latest date (the model may use it).
+    pub fn due(
+        &self,
+        now_s: f64,
+        fix: Option<&Fix>,
+        watch_variation: bool,
+        gps_date: Option<Date>,
+    ) -> Option<Why> {
         let Some(last_s) = self.last_s else {
             return Some(Why::Start);
         };
+        if gps_date != self.gps_date {
+            return Some(Why::DateChanged);
+        }
         match (self.had_fix, fix) {
             (false, Some(_)) => return Some(Why::FixAppeared),
             (true, None) => return Some(Why::FixLost),
@@ -661,7 +676,7 @@ impl Reevaluation {
                         return Some(Why::Moved { km });
                     }
                 }
-                if f.magnetic_variation_deg != self.variation_deg {
+                if watch_variation && f.magnetic_variation_deg != self.variation_deg {
                     return Some(Why::VariationChanged);
                 }
             }
@@ -670,8 +685,9 @@ impl Reevaluation {
         (now_s - last_s >= REEVALUATE_S).then_some(Why::Periodic)
     }
 
-    /// Records an evaluation at `now_s` with this fix.
-    pub fn done(&mut self, now_s: f64, fix: Option<&Fix>) {
+    /// Records an evaluation at `now_s` with this fix and receiver date.
+    pub fn done(&mut self, now_s: f64, fix: Option<&Fix>, gps_date: Option<Date>) {
+        self.gps_date = gps_date;
         self.last_s = Some(now_s);
         self.had_fix = fix.is_some();
         self.at = fix.map(|f| (f.position.lat_deg, f.position.lon_deg));
@@ -1135,7 +1151,7 @@ impl Worker {
 
     fn run(mut self, rx: mpsc::Receiver<GeoEvent>) {
         // The start's verdict was applied with the core's configuration.
-        self.reeval.done(self.now_s(), None);
+        self.reeval.done(self.now_s(), None, None);
         self.publish_status();
         let mut last_fix_at: Option<Instant> = None;
         loop {
@@ -1174,7 +1190,11 @@ impl Worker {
             }
             let now_s = self.now_s();
             let fix = self.gps.fix(now_s, self.max_age_s);
-            let why = force.or_else(|| self.reeval.due(now_s, fix.as_ref()));
+            let gps_date = self.gps.utc().map(|t| t.date());
+            let why = force.or_else(|| {
+                self.reeval
+                    .due(now_s, fix.as_ref(), self.decl.use_rmc_variation, gps_date)
+            });
             if let Some(why) = why {
                 if why == Why::FixLost {
                     self.save(now_s, true);
@@ -1251,14 +1271,15 @@ impl Worker {
     }
 
     fn evaluate(&mut self, now_s: f64, fix: Option<&Fix>, why: Why) {
+        let gps_date = self.gps.utc().map(|t| t.date());
         let inputs = ChainInputs {
             fix: fix.cloned(),
             last: self.last_stored().or_else(|| self.loaded.clone()),
-            gps_date: self.gps.utc().map(|t| t.date()),
+            gps_date,
             system_date: Some(system_date()),
         };
         let sel = evaluate(&self.decl, &inputs);
-        self.reeval.done(now_s, fix);
+        self.reeval.done(now_s, fix, gps_date);
         if sel.notes != self.last_notes {
             for n in &sel.notes {
                 tracing::warn!("declination: {n}");
@@ -1560,29 +1581,43 @@ mod tests {
 
     #[test]
     fn reevaluation_triggers() {
+        fn due_w(r: &Reevaluation, now_s: f64, fix: Option<&Fix>) -> Option<Why> {
+            r.due(now_s, fix, true, None)
+        }
         let mut r = Reevaluation::default();
-        assert_eq!(r.due(0.0, None), Some(Why::Start));
-        r.done(0.0, None);
-        assert_eq!(r.due(10.0, None), None);
+        assert_eq!(due_w(&r, 0.0, None), Some(Why::Start));
+        r.done(0.0, None, None);
+        assert_eq!(due_w(&r, 10.0, None), None);
         let f = fix_at(52.85, 5.31, None);
-        assert_eq!(r.due(10.0, Some(&f)), Some(Why::FixAppeared));
-        r.done(10.0, Some(&f));
-        assert_eq!(r.due(11.0, Some(&f)), None);
+        assert_eq!(due_w(&r, 10.0, Some(&f)), Some(Why::FixAppeared));
+        r.done(10.0, Some(&f), None);
+        assert_eq!(due_w(&r, 11.0, Some(&f)), None);
         // 0.9 km north: not yet; 1.1 km: moved.
         let near = fix_at(52.85 + 0.9 / 111.2, 5.31, None);
-        assert_eq!(r.due(12.0, Some(&near)), None);
+        assert_eq!(due_w(&r, 12.0, Some(&near)), None);
         let far = fix_at(52.85 + 1.1 / 111.2, 5.31, None);
-        match r.due(12.0, Some(&far)) {
+        match due_w(&r, 12.0, Some(&far)) {
             Some(Why::Moved { km }) => assert!((km - 1.1).abs() < 0.01, "{km}"),
             other => panic!("{other:?}"),
         }
+        // A variation appearing matters only when it is used.
         let var = fix_at(52.85, 5.31, Some(1.4));
-        assert_eq!(r.due(12.0, Some(&var)), Some(Why::VariationChanged));
-        assert_eq!(r.due(10.0 + REEVALUATE_S - 0.1, Some(&f)), None);
-        assert_eq!(r.due(10.0 + REEVALUATE_S, Some(&f)), Some(Why::Periodic));
-        assert_eq!(r.due(13.0, None), Some(Why::FixLost));
-        r.done(13.0, None);
-        assert_eq!(r.due(14.0, None), None);
+        assert_eq!(r.due(12.0, Some(&var), false, None), None);
+        assert_eq!(
+            r.due(12.0, Some(&var), true, None),
+            Some(Why::VariationChanged)
+        );
+        // The receiver's date appearing or changing (the model's date).
+        let d = Some(date(2026, Month::December, 14));
+        assert_eq!(r.due(12.0, Some(&f), false, d), Some(Why::DateChanged));
+        assert_eq!(due_w(&r, 10.0 + REEVALUATE_S - 0.1, Some(&f)), None);
+        assert_eq!(
+            due_w(&r, 10.0 + REEVALUATE_S, Some(&f)),
+            Some(Why::Periodic)
+        );
+        assert_eq!(due_w(&r, 13.0, None), Some(Why::FixLost));
+        r.done(13.0, None, None);
+        assert_eq!(due_w(&r, 14.0, None), None);
     }
 
     #[test]
