@@ -91,14 +91,18 @@ impl SourceName {
 }
 
 /// `[declination.position]`: where the boat or installation is, for the
-/// `model` source when no GPS has ever given a position.
+/// `model` source. Latitude and longitude are both required (checked by
+/// [`validate`] rather than by the parser, so that `--set` can give them one
+/// key at a time).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PositionConfig {
     /// Degrees, north positive.
-    pub lat_deg: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lat_deg: Option<f64>,
     /// Degrees, east positive.
-    pub lon_deg: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lon_deg: Option<f64>,
     /// Height above the WGS 84 ellipsoid, km.
     #[serde(default)]
     pub alt_km: f64,
@@ -218,17 +222,27 @@ pub fn validate(c: &Config) -> Vec<Problem> {
         }
     }
     if let Some(p) = &d.position {
-        if !(p.lat_deg.is_finite() && (-90.0..=90.0).contains(&p.lat_deg)) {
-            out.push(problem(
+        match p.lat_deg {
+            None => out.push(problem(
+                "declination.position",
+                "lat_deg is missing (the position needs lat_deg and lon_deg)",
+            )),
+            Some(v) if !(v.is_finite() && (-90.0..=90.0).contains(&v)) => out.push(problem(
                 "declination.position.lat_deg",
-                format!("{} is outside [-90, 90] deg", p.lat_deg),
-            ));
+                format!("{v} is outside [-90, 90] deg"),
+            )),
+            Some(_) => {}
         }
-        if !(p.lon_deg.is_finite() && (-180.0..=180.0).contains(&p.lon_deg)) {
-            out.push(problem(
+        match p.lon_deg {
+            None => out.push(problem(
+                "declination.position",
+                "lon_deg is missing (the position needs lat_deg and lon_deg)",
+            )),
+            Some(v) if !(v.is_finite() && (-180.0..=180.0).contains(&v)) => out.push(problem(
                 "declination.position.lon_deg",
-                format!("{} is outside [-180, 180] deg", p.lon_deg),
-            ));
+                format!("{v} is outside [-180, 180] deg"),
+            )),
+            Some(_) => {}
         }
         if !(p.alt_km.is_finite() && (geomag::MIN_ALT_KM..=geomag::MAX_ALT_KM).contains(&p.alt_km))
         {
@@ -378,14 +392,15 @@ impl ModelPosition {
             when: Some(p.when.clone()),
         }
     }
-    fn from_config(p: &PositionConfig) -> ModelPosition {
-        ModelPosition {
-            lat_deg: p.lat_deg,
-            lon_deg: p.lon_deg,
+    /// None for a position without both coordinates (refused by validation).
+    fn from_config(p: &PositionConfig) -> Option<ModelPosition> {
+        Some(ModelPosition {
+            lat_deg: p.lat_deg?,
+            lon_deg: p.lon_deg?,
             alt_km: p.alt_km,
             origin: PositionOrigin::Configured,
             when: None,
-        }
+        })
     }
 }
 
@@ -521,7 +536,7 @@ pub fn evaluate(cfg: &DeclinationConfig, inp: &ChainInputs) -> Selection {
         .fix
         .as_ref()
         .map(|f| ModelPosition::from_fix(&f.position));
-    let configured = cfg.position.as_ref().map(ModelPosition::from_config);
+    let configured = cfg.position.as_ref().and_then(ModelPosition::from_config);
     let persisted = inp.last.as_ref().map(ModelPosition::from_stored);
     let configured_date = cfg.position.as_ref().and_then(|p| p.date.as_deref());
 
@@ -973,7 +988,7 @@ enum GeoEvent {
 /// Sends configuration changes to the running chain.
 #[derive(Debug, Clone)]
 pub struct GeoHandle {
-    tx: Option<mpsc::Sender<GeoEvent>>,
+    tx: mpsc::Sender<GeoEvent>,
 }
 
 impl std::fmt::Debug for GeoEvent {
@@ -989,9 +1004,8 @@ impl std::fmt::Debug for GeoEvent {
 impl GeoHandle {
     /// Applies a new `[declination]` (SIGHUP).
     pub fn reload(&self, cfg: DeclinationConfig) {
-        if let Some(tx) = &self.tx {
-            let _ = tx.send(GeoEvent::Reload(cfg));
-        }
+        // A stopped thread has nothing to apply it to.
+        let _ = self.tx.send(GeoEvent::Reload(cfg));
     }
 }
 
@@ -1101,7 +1115,7 @@ impl GeoService {
             reader,
             thread,
         });
-        Ok(GeoHandle { tx: Some(tx) })
+        Ok(GeoHandle { tx })
     }
 
     /// Stops the reader, then the thread, which writes the last position.
@@ -1504,8 +1518,8 @@ mod tests {
         // A configured position (Boston, with its own date) comes first.
         let cfg = DeclinationConfig {
             position: Some(PositionConfig {
-                lat_deg: 42.36,
-                lon_deg: -71.06,
+                lat_deg: Some(42.36),
+                lon_deg: Some(-71.06),
                 alt_km: 0.0,
                 date: Some("2025-01-01".into()),
             }),
@@ -1674,8 +1688,40 @@ mod tests {
                 "t.toml:4: declination.position.date: 2035-01-01 is outside the World Magnetic Model's validity (2020-01-01 to 2029-12-31)",
             ]
         );
-        let e = cfg_with("[declination.position]\nlon_deg = 5.0\n");
-        assert!(e[0].contains("missing field `lat_deg`"), "{e:?}");
+        assert_eq!(
+            cfg_with("[declination.position]\nlon_deg = 5.0\n"),
+            vec!["t.toml:1: declination.position: lat_deg is missing (the position needs lat_deg and lon_deg)"]
+        );
+        // --set gives them one at a time.
+        let src = super::super::config::ConfigSource {
+            name: "t.toml".into(),
+            path: None,
+            text: String::new(),
+        };
+        let sets = [
+            "declination.position.lat_deg=42.36".to_string(),
+            "declination.position.lon_deg=-71.06".to_string(),
+        ];
+        match super::super::config::load_validated(src, &sets) {
+            Ok(l) => assert_eq!(
+                l.config.declination.position.and_then(|p| p.lon_deg),
+                Some(-71.06)
+            ),
+            Err(e) => panic!("{e}"),
+        }
+        assert_eq!(
+            check_system(&Config {
+                gps: GpsConfig {
+                    serial: "/dev/ttyNOPE9".into(),
+                    ..GpsConfig::default()
+                },
+                ..Config::default()
+            })
+            .iter()
+            .map(|p| p.to_string())
+            .collect::<Vec<_>>(),
+            vec!["gps.serial: /dev/ttyNOPE9: no such device"]
+        );
         assert_eq!(
             cfg_with("[gps]\nserial = \"/dev/ttyUSB0\"\ntcp = \"localhost:2947\"\nbaud = 4801\nmax_age_s = 0\n"),
             vec![
