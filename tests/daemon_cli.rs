@@ -19,7 +19,7 @@ fn ctl(args: &[&str], env: &[(&str, &str)]) -> common::Outcome {
 #[test]
 fn get_and_status_over_the_socket_and_exit_codes() {
     let sb = Sandbox::new();
-    let d = sb.start(&["declination.fixed_deg=3"]);
+    let d = sb.start(&["declination.fixed_deg=3", "declination.sources=[\"fixed\"]"]);
     let sock = d.socket.display().to_string();
     let o = ctl(&["--socket", &sock, "get", "--json"], &[]);
     assert_eq!(o.code(), Some(0), "{o:?}");

@@ -44,6 +44,7 @@ fn tcp_sentences_have_valid_checksums_and_hdt_parses() {
     let sb = Sandbox::new();
     let _d = sb.start(&[
         "declination.fixed_deg=-12.5",
+        "declination.sources=[\"fixed\"]",
         "nmea.rate_hz.hdg=10",
         "nmea.rate_hz.hdt=10",
         "nmea.rate_hz.hdm=2",
@@ -100,7 +101,11 @@ fn tcp_sentences_have_valid_checksums_and_hdt_parses() {
 #[test]
 fn no_hdt_and_no_variation_without_declination() {
     let sb = Sandbox::new();
-    let _d = sb.start(&["nmea.rate_hz.hdt=10", "nmea.talker=HE"]);
+    let _d = sb.start(&[
+        "nmea.rate_hz.hdt=10",
+        "nmea.talker=HE",
+        "declination.sources=[]",
+    ]);
     let lines = read_tcp(sb.port, Duration::from_millis(1200));
     assert!(
         lines.iter().filter(|l| l.starts_with("$HEHDG")).count() >= 8,

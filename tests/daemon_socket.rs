@@ -41,7 +41,7 @@ fn num(v: &serde_json::Value, k: &str) -> f64 {
 #[test]
 fn poll_gives_an_att_with_the_contract_fields() {
     let sb = Sandbox::new();
-    let d = sb.start(&[]);
+    let d = sb.start(&["declination.sources=[]"]);
     let mut c = d.client();
     let a = c.request(json!({"cmd": "poll"}));
     assert_eq!(a["class"], "ATT", "{a}");
@@ -71,7 +71,10 @@ fn watch_att_matches_sim_truth_with_the_same_seq() {
     let sb = Sandbox::new();
     // The simulator's declination in sim.toml (WMM at the Solent, June 2026):
     // atan2(0.285, 19.957) = 0.818 degree east.
-    let d = sb.start(&["declination.fixed_deg=0.82"]);
+    let d = sb.start(&[
+        "declination.fixed_deg=0.82",
+        "declination.sources=[\"fixed\"]",
+    ]);
     let mut c = d.client();
     c.send(json!({"cmd": "watch", "enable": true}));
     let mut pairs = 0;
@@ -388,7 +391,7 @@ fn sigterm_stops_cleanly_and_removes_the_socket() {
 #[test]
 fn sighup_applies_declination_live_and_names_what_needs_a_restart() {
     let sb = Sandbox::new();
-    let d = sb.start(&[]);
+    let d = sb.start(&["declination.sources=[\"fixed\"]"]);
     let mut c = d.client();
     assert!(c.request(json!({"cmd": "poll"}))["heading"].is_null());
     let text = std::fs::read_to_string(&sb.config).unwrap();

@@ -332,6 +332,26 @@ fn gps_sets(link: &Path) -> Vec<String> {
     ]
 }
 
+/// A sandbox whose config has no fixed model position: these tests are
+/// about the GPS position and the one the daemon persists.
+fn sandbox() -> Sandbox {
+    let sb = Sandbox::new();
+    let text = std::fs::read_to_string(&sb.config).expect("read config");
+    let mut out = String::new();
+    let mut skip = false;
+    for line in text.lines() {
+        if line.starts_with('[') {
+            skip = line.trim() == "[declination.position]";
+        }
+        if !skip {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    std::fs::write(&sb.config, out).expect("write config");
+    sb
+}
+
 fn start(sb: &Sandbox, sets: &[String]) -> Daemon {
     let s: Vec<&str> = sets.iter().map(|s| s.as_str()).collect();
     let _s = spawn_lock();
@@ -345,7 +365,7 @@ fn recorded_receiver_gives_the_model_at_the_fix_then_falls_back_when_the_fix_is_
     let exp = expect_from(&log);
     // 146 RMC + 138 GGA of 4999 sentences (docs of ../shared/data).
     assert_eq!((exp.rmc_gga, exp.rmc_gga + exp.other), (284, 4999));
-    let sb = Sandbox::new();
+    let sb = sandbox();
     let mut pty = new_pty();
     let link = sb.dir.path().join("gps0");
     point_symlink(&link, &pty.path);
@@ -480,7 +500,7 @@ fn recorded_receiver_gives_the_model_at_the_fix_then_falls_back_when_the_fix_is_
 fn rmc_variation_is_used_when_configured() {
     let Some(log) = zeus_log() else { return };
     let _g = pty_lock();
-    let sb = Sandbox::new();
+    let sb = sandbox();
     let mut pty = new_pty();
     let link = sb.dir.path().join("gps0");
     point_symlink(&link, &pty.path);
@@ -506,7 +526,7 @@ fn an_unplugged_receiver_falls_back_to_the_model_and_recovers_when_replugged() {
     let Some(log) = zeus_log() else { return };
     let _g = pty_lock();
     let exp = expect_from(&log);
-    let sb = Sandbox::new();
+    let sb = sandbox();
     let pty = new_pty();
     let link = sb.dir.path().join("gps0");
     point_symlink(&link, &pty.path);
@@ -579,7 +599,7 @@ fn an_unplugged_receiver_falls_back_to_the_model_and_recovers_when_replugged() {
 fn the_last_position_survives_a_restart() {
     let Some(_) = zeus_log() else { return };
     let _g = pty_lock();
-    let sb = Sandbox::new();
+    let sb = sandbox();
     let mut pty = new_pty();
     let link = sb.dir.path().join("gps0");
     point_symlink(&link, &pty.path);
@@ -648,7 +668,7 @@ fn a_gps_tcp_feed_is_read_and_reconnected() {
     let Some(log) = zeus_log() else { return };
     let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
     let addr = listener.local_addr().expect("addr");
-    let sb = Sandbox::new();
+    let sb = sandbox();
     let d = start(
         &sb,
         &[
@@ -682,19 +702,34 @@ fn a_gps_tcp_feed_is_read_and_reconnected() {
 
 /// `[declination]` written into the sandbox's file (so SIGHUP re-reads it).
 fn set_declination(sb: &Sandbox, block: &str) {
-    let text = std::fs::read_to_string(SIM_TEMPLATE).expect("sim.toml");
+    // Replace the whole [declination] section (and any [declination.*]).
+    let text = std::fs::read_to_string(&sb.config).expect("sim.toml");
     assert!(text.contains("\n[declination]\n"));
-    let text = text.replace("\n[declination]\n", &format!("\n{block}\n"));
-    std::fs::write(&sb.config, text).expect("write config");
+    let mut out = String::new();
+    let mut skip = false;
+    for line in text.lines() {
+        if line.starts_with('[') {
+            let t = line.trim();
+            let was = skip;
+            skip = t == "[declination]" || t.starts_with("[declination.");
+            if skip && !was && t == "[declination]" {
+                out.push_str(block);
+                out.push('\n');
+            }
+        }
+        if !skip {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    std::fs::write(&sb.config, out).expect("write config");
 }
-
-const SIM_TEMPLATE: &str = common::SIM_TOML;
 
 #[test]
 fn a_west_declination_site_gives_w_in_hdg_and_true_heading_west_of_magnetic() {
     // Boston: about 14 degrees west.
     let (lat, lon) = (42.36, -71.06);
-    let sb = Sandbox::new();
+    let sb = sandbox();
     set_declination(
         &sb,
         "[declination]\nsources = [\"model\", \"fixed\"]\nfixed_deg = 3.0\n\
