@@ -430,3 +430,54 @@ fn sighup_applies_declination_live_and_names_what_needs_a_restart() {
         .stderr()
         .contains("configuration refused, keeping the running one"));
 }
+
+#[test]
+fn a_thousand_connections_at_once_are_capped_and_the_daemon_goes_on() {
+    let sb = Sandbox::new();
+    let d = sb.start(&[]);
+    let mut watcher = d.client();
+    watcher.send(json!({"cmd": "watch", "enable": true}));
+    assert!(watcher.recv().is_some());
+    // 1000 connections opened as fast as possible and held open.
+    let mut conns = Vec::new();
+    for _ in 0..1000 {
+        match std::os::unix::net::UnixStream::connect(&d.socket) {
+            Ok(s) => conns.push(s),
+            // The listen backlog may refuse some: also "capped".
+            Err(e) => assert!(
+                matches!(
+                    e.raw_os_error(),
+                    Some(libc::EAGAIN) | Some(libc::ECONNREFUSED)
+                ),
+                "{e}"
+            ),
+        }
+    }
+    // The watcher's stream keeps flowing at the sensor rate meanwhile.
+    let start = Instant::now();
+    let mut seqs = Vec::new();
+    while seqs.len() < 10 && start.elapsed() < Duration::from_secs(5) {
+        if let Some(v) = watcher.recv() {
+            if v["class"] == "ATT" {
+                seqs.push(v["seq"].as_u64().unwrap());
+            }
+        }
+    }
+    assert_eq!(seqs.len(), 10, "stream stalled under 1000 connections");
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]));
+    drop(conns);
+    // Once they are gone, a new client is served and the counters show
+    // the refusals (the cap is 64; the watcher holds one place).
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let mut c = d.client();
+        let s = c.request(json!({"cmd": "status"}));
+        if s["class"] == "STATUS" {
+            let refused = s["outputs"]["socket"]["refused"].as_u64().unwrap();
+            assert!(refused >= 1000 - 64, "{s}");
+            break;
+        }
+        assert!(Instant::now() < deadline, "no room after the flood: {s}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
