@@ -63,15 +63,29 @@ fn init_tracing(filter: &str) {
         .init();
 }
 
+/// sysexits.h: configuration error.
+const EX_CONFIG: u8 = 78;
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let source = match &args.config {
         Some(p) => ConfigSource::read(p),
         None => Ok(ConfigSource::embedded()),
     };
+    // An invalid configuration exits with EX_CONFIG (78) when running, so
+    // that systemd does not restart it in a loop (the unit's
+    // RestartPreventExitStatus); `--check` answers 1 as documented.
+    let config_error = |lines: Vec<String>| {
+        let code = fail(lines);
+        if args.check {
+            code
+        } else {
+            ExitCode::from(EX_CONFIG)
+        }
+    };
     let loaded = match source.and_then(|s| config::load(s, &args.set)) {
         Ok(l) => l,
-        Err(e) => return fail(e.lines()),
+        Err(e) => return config_error(e.lines()),
     };
     if args.check {
         let mut problems = loaded.problems();
@@ -86,7 +100,7 @@ fn main() -> ExitCode {
     }
     let loaded = match loaded.validated() {
         Ok(l) => l,
-        Err(e) => return fail(e.lines()),
+        Err(e) => return config_error(e.lines()),
     };
     init_tracing(&loaded.config.daemon.log);
     let opts = RunOptions {

@@ -66,9 +66,11 @@ fn malformed_config_is_one_line_with_the_file_line() {
     text.push_str("\n[nmea.broken\nx = 1\n");
     std::fs::write(&sb.config, &text).unwrap();
     let line = text.lines().count() - 1;
-    for extra in [&["--check"][..], &[][..]] {
+    // --check answers 1; a daemon refusing to start answers EX_CONFIG (78),
+    // which the systemd unit does not restart.
+    for (extra, code) in [(&["--check"][..], 1), (&[][..], 78)] {
         let o = sb.run(extra);
-        assert_eq!(o.code(), Some(1), "{o:?}");
+        assert_eq!(o.code(), Some(code), "{o:?}");
         let lines = o.err_lines();
         assert_eq!(lines.len(), 1, "{lines:?}");
         let prefix = format!("compassd: {}:{line}: ", sb.config.display());
@@ -84,7 +86,7 @@ fn unknown_key_names_the_key_and_its_line() {
     std::fs::write(&sb.config, &text).unwrap();
     let line = text.lines().position(|l| l.starts_with("backned")).unwrap() + 1;
     let o = sb.run(&[]);
-    assert_eq!(o.code(), Some(1), "{o:?}");
+    assert_eq!(o.code(), Some(78), "{o:?}");
     let lines = o.err_lines();
     assert_eq!(lines.len(), 1, "{lines:?}");
     assert_eq!(
