@@ -17,6 +17,8 @@ pub mod gps;
 pub mod hardware;
 pub mod linein;
 pub mod nmea;
+pub mod offline;
+pub mod plot;
 pub mod protocol;
 pub mod recording;
 pub mod sim;

@@ -52,7 +52,9 @@ impl Request {
     /// authorised peers may send it.
     pub fn is_state_changing(&self) -> bool {
         match self {
-            Request::Calibrate { action, .. } => action != "status",
+            // Collecting and fitting change nothing the compass applies;
+            // committing a fit and switching profiles do.
+            Request::Calibrate { action, .. } => CALIBRATE_ADMIN_ACTIONS.contains(&action.as_str()),
             _ => false,
         }
     }
@@ -80,6 +82,21 @@ impl Request {
         serde_json::from_value(v.clone()).map_err(|e| format!("bad \"{name}\" request: {e}"))
     }
 }
+
+/// The `calibrate` actions (see [`Cal`]).
+pub const CALIBRATE_ACTIONS: &[&str] = &[
+    "start",
+    "reference",
+    "status",
+    "stop",
+    "commit",
+    "abort",
+    "profiles",
+    "activate",
+];
+
+/// The `calibrate` actions only root or the admin group may send.
+pub const CALIBRATE_ADMIN_ACTIONS: &[&str] = &["commit", "activate"];
 
 /// The command names a request may carry.
 pub const KNOWN_COMMANDS: &[&str] = &["poll", "watch", "status", "version", "calibrate"];
@@ -351,6 +368,284 @@ pub struct Status {
     pub declination: DeclinationStatus,
     pub last_report: Option<LastReport>,
     pub outputs: OutputsStatus,
+    /// Which calibration runs, how old it is, and any session.
+    #[serde(default)]
+    pub calibration: CalibrationStatus,
+}
+
+/// The calibration in use, for `STATUS`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CalibrationStatus {
+    /// Where the running calibration comes from: "profile" (the store in
+    /// the state directory), "file" (`calibration.file`), "sim" (the
+    /// simulator's start calibration) or "none" (uncalibrated).
+    pub source: String,
+    /// Name of the running profile (store or file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profile: Option<String>,
+    /// How it was obtained: "level", "3d", "three-heading", "manual".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+    /// When it was fitted, RFC 3339.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub created: Option<String>,
+    /// Its age, seconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub age_s: Option<f64>,
+    /// Whether a deviation curve is applied.
+    pub deviation: bool,
+    /// The calibration store file.
+    pub store: String,
+    /// A problem with the store (a corrupt file moved aside, ...), in words.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub problem: Option<String>,
+    /// The calibration session, when one runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session: Option<Cal>,
+}
+
+/// A known heading taken during a swing or three-heading session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CalReference {
+    /// The known magnetic heading, degrees.
+    pub known_deg: f64,
+    /// What the compass read (before deviation), degrees.
+    pub compass_deg: f64,
+    /// `known - compass` in (-180, 180], degrees.
+    pub deviation_deg: f64,
+}
+
+/// One point of a compass swing with its fit residual.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct SwingPoint {
+    pub compass_deg: f64,
+    pub known_deg: f64,
+    /// Observed minus fitted deviation, degrees (null when not fitted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_deg: Option<f64>,
+}
+
+/// A fit and the figures it was judged by (a `CAL` report's `fit`, and
+/// `compassctl fit --json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CalFit {
+    /// "level", "sphere", "ellipsoid", "three_heading" or "deviation".
+    pub kind: String,
+    /// Hard-iron offset `b` of `m = W (h - b)`, microtesla.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_ut: Option<[f64; 3]>,
+    /// Soft-iron matrix `W`, rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matrix: Option<[[f64; 3]; 3]>,
+    /// Fitted field: horizontal for level and three-heading fits, total
+    /// for 3-D fits (before any scaling to the expected field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_ut: Option<f64>,
+    /// The expected field of the same kind, when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_field_ut: Option<f64>,
+    /// Field the applied correction gives (3-D fits scaled to the expected
+    /// field), microtesla.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corrected_field_ut: Option<f64>,
+    /// RMS radial residual, percent of the field.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_pct: Option<f64>,
+    /// RMS radial residual, microtesla.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_ut: Option<f64>,
+    /// Deviation fit: RMS residual, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_deg: Option<f64>,
+    /// Heading coverage, percent of the circle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage_pct: Option<f64>,
+    /// Largest gap between consecutive headings, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub largest_gap_deg: Option<f64>,
+    /// Sphere coverage (3-D fits), percent of the 20 cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sphere_coverage_pct: Option<f64>,
+    /// Mean dip of the corrected samples and its spread, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dip_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dip_std_deg: Option<f64>,
+    /// 90th percentile of the turn rate while sampling, deg/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn_rate_deg_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub condition_number: Option<f64>,
+    pub points: usize,
+    pub rejected_outliers: usize,
+    /// Deviation coefficients A..E, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deviation_deg: Option<[f64; 5]>,
+    /// The swing's points.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub swing: Vec<SwingPoint>,
+}
+
+impl CalFit {
+    /// The figures of a fit's quality (no calibration: a refused fit).
+    pub fn from_quality(kind: &str, q: &crate::calib::Quality) -> CalFit {
+        let r4 = |v: f64| round_to(v, 0.0001);
+        CalFit {
+            kind: kind.to_string(),
+            field_ut: q.fitted_field_ut.map(r4),
+            expected_field_ut: q.expected_field_ut.map(r4),
+            residual_pct: q.rms_residual_pct.map(r4),
+            residual_deg: q.rms_residual_deg.map(r4),
+            coverage_pct: q
+                .heading_coverage_deg
+                .map(|c| round_to(100.0 * c / 360.0, 0.1)),
+            largest_gap_deg: q.largest_gap.map(|g| round_to(g.gap_deg, 0.1)),
+            sphere_coverage_pct: q.sphere_coverage.map(|c| round_to(100.0 * c, 0.1)),
+            dip_deg: q.dip_mean_deg.map(|d| round_to(d, 0.01)),
+            dip_std_deg: q.dip_std_deg.map(|d| round_to(d, 0.01)),
+            turn_rate_deg_s: q.turn_rate_deg_s.map(|r| round_to(r, 0.01)),
+            condition_number: q.condition_number.map(|c| round_to(c, 0.01)),
+            points: q.points,
+            rejected_outliers: q.rejected_outliers,
+            ..CalFit::default()
+        }
+    }
+
+    /// The published form of a fit and its quality figures. `applied` is
+    /// the calibration that would be applied (3-D fits scaled to the
+    /// expected field) and `applied_field_ut` the mean field it gives, when
+    /// known.
+    pub fn describe(
+        fit: &crate::calib::Fitted,
+        q: &crate::calib::Quality,
+        applied: Option<&crate::calib::IronCalibration>,
+        applied_field_ut: Option<f64>,
+    ) -> CalFit {
+        use crate::calib::Fitted;
+        let (kind, residual_ut) = match fit {
+            Fitted::Level(f) => ("level", Some(f.rms_residual_ut)),
+            Fitted::Sphere(f) => ("sphere", Some(f.rms_residual_ut)),
+            Fitted::Ellipsoid(f) => ("ellipsoid", Some(f.rms_residual_ut)),
+            Fitted::ThreeHeading(f) => ("three_heading", Some(f.rms_residual_ut)),
+            Fitted::Deviation(_) => ("deviation", None),
+        };
+        let r4 = |v: f64| round_to(v, 0.0001);
+        let cal = applied.copied().or_else(|| fit.calibration());
+        let mut out = CalFit::from_quality(kind, q);
+        out.offset_ut = cal.map(|c| c.offset_ut.map(r4));
+        out.matrix = cal.map(|c| c.matrix.map(|row| row.map(|v| round_to(v, 0.000_001))));
+        out.residual_ut = residual_ut.map(r4);
+        out.corrected_field_ut = applied_field_ut.map(r4);
+        if let Fitted::Deviation(d) = fit {
+            let c = d.coeffs;
+            out.deviation_deg = Some([c.a_deg, c.b_deg, c.c_deg, c.d_deg, c.e_deg].map(r4));
+        }
+        out
+    }
+}
+
+/// One stored calibration profile, for `CAL` `profiles`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct ProfileInfo {
+    pub name: String,
+    /// Whether it is the store's active profile.
+    pub active: bool,
+    pub mode: String,
+    /// When it was fitted, RFC 3339, and its age in seconds.
+    pub created: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub age_s: Option<f64>,
+    pub offset_ut: [f64; 3],
+    pub matrix: [[f64; 3]; 3],
+    pub field_ut: f64,
+    pub residual_ut: f64,
+    pub points: u32,
+    /// Deviation coefficients A..E, degrees, when a swing made a curve.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deviation_deg: Option<[f64; 5]>,
+    /// The swing's measured points, when recorded.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub swing: Vec<SwingPoint>,
+}
+
+/// The `CAL` report: a calibration session's progress and verdict, and
+/// the stored profiles. Fields that do not apply to an event are absent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Cal {
+    /// "started", "progress", "status", "reference", "stopped",
+    /// "committed", "aborted", "profiles" or "activated".
+    pub event: String,
+    /// "idle" (no session), "collecting", or "accepted" (stopped with an
+    /// accepted fit that waits for commit or abort).
+    pub state: String,
+    /// "level", "3d", "swing" or "three-heading".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+    /// The profile the session will be committed to (or that was
+    /// committed or activated).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profile: Option<String>,
+    /// Who started the session: "uid 1000 pid 4242".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub owner: Option<String>,
+    /// Seconds since the session started.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elapsed_s: Option<f64>,
+    /// Samples stored for the fit / received / reference headings taken.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub received: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub references: Option<usize>,
+    /// Reports the session missed because it fell behind.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost: Option<u64>,
+    /// Coverage so far, percent: of the heading circle (level, swing), of
+    /// the sphere (3d).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage_pct: Option<f64>,
+    /// Largest gap between consecutive headings so far, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub largest_gap_deg: Option<f64>,
+    /// RMS residual of the current fit, percent of the field.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_error_pct: Option<f64>,
+    /// Field of the current fit, microtesla.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_ut: Option<f64>,
+    /// Progress: whether `stop` would accept the fit now.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ready: Option<bool>,
+    /// "accepted" or "refused" (`stopped`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verdict: Option<String>,
+    /// Why the fit is (or would now be) refused, in words.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reasons: Vec<String>,
+    /// The fit and its figures.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<CalFit>,
+    /// The reference heading just taken.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<CalReference>,
+    /// The recording of the session's raw samples (`calibration.record_raw`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<String>,
+    /// The stored profiles (`profiles`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profiles: Option<Vec<ProfileInfo>>,
+    /// The store's active profile.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub active: Option<String>,
+    /// The calibration the compass runs with now (`profiles`): usually the
+    /// active profile, but `calibration.profile` or `calibration.file` may
+    /// have chosen another at start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub running: Option<ProfileInfo>,
+    /// A sentence for a person.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
 }
 
 /// Every reply, tagged by `class`.
@@ -365,6 +660,8 @@ pub enum Reply {
     Status(Box<Status>),
     #[serde(rename = "VERSION")]
     Version(Version),
+    #[serde(rename = "CAL")]
+    Cal(Box<Cal>),
     #[serde(rename = "ERROR")]
     Error(ErrorReply),
 }

@@ -1,6 +1,7 @@
-//! compassctl: the client of compassd's Unix socket (get, watch, status)
-//! and the offline tools (replay). Readable text by default, `--json` for
-//! scripts. Exit status: 0 success, 1 a reported error, 2 a usage error.
+//! compassctl: the client of compassd's Unix socket (get, watch, status,
+//! calibrate) and the offline tools (replay, fit, deviation). Readable text
+//! by default, `--json` for scripts. Exit status: 0 success, 1 a reported
+//! error (a refused fit included), 2 a usage error.
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -10,9 +11,11 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use compassd::core::{CompassConfig, DeclinationSource};
+use compassd::daemon::calibration::{now_rfc3339, parse_swing_note};
 use compassd::daemon::{backend, config};
-use compassd::protocol::{Att, Reply, Sim, Status};
-use compassd::recording;
+use compassd::offline::{self, FitMode};
+use compassd::protocol::{Att, Cal, CalFit, ProfileInfo, Reply, Sim, Status, SwingPoint};
+use compassd::{plot, recording, store};
 
 /// The packaged socket path.
 const DEFAULT_SOCKET: &str = "/run/compassd/compassd.sock";
@@ -55,12 +58,92 @@ enum Command {
         /// Daemon configuration supplying mounting, damping, declination, ...
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
-        /// Hard/soft-iron calibration: TOML or JSON with offset_ut and matrix.
+        /// Calibration: a file from `compassctl fit --output` (or the
+        /// daemon's calibration.toml), or TOML/JSON with offset_ut and matrix.
         #[arg(long, value_name = "CAL")]
         calibration: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
+    /// Drives a calibration session in the daemon.
+    Calibrate {
+        /// JSON lines (the daemon's CAL reports) instead of text.
+        #[arg(long, global = true)]
+        json: bool,
+        #[command(subcommand)]
+        action: CalAction,
+    },
+    /// Fits a calibration from a recording, offline.
+    Fit {
+        /// CSV recording (t,mx,my,mz[,ax,ay,az | ,pitch,roll]).
+        file: PathBuf,
+        /// Daemon configuration supplying the mounting and calibration.gates.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// level (tilt-aware ellipse), 3d (ellipsoid) or sphere.
+        #[arg(long, default_value = "3d")]
+        mode: FitMode,
+        /// Write an accepted fit as a calibration file (calibration.file,
+        /// replay --calibration).
+        #[arg(long, value_name = "CAL")]
+        output: Option<PathBuf>,
+        /// Profile name inside the written file.
+        #[arg(long, default_value = "default")]
+        profile: String,
+        /// Expected total field, microtesla (World Magnetic Model): judged
+        /// by the gates, and a 3-D fit is scaled to it.
+        #[arg(long, value_name = "UT")]
+        expected_ut: Option<f64>,
+        /// Plot the raw and corrected points in the horizontal plane.
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The deviation card: the table every 15 degrees, and an SVG plot.
+    Deviation {
+        /// A calibration file; default: the daemon's running profile.
+        #[arg(long, value_name = "CAL")]
+        calibration: Option<PathBuf>,
+        /// Plot the fitted curve and the measured swing points.
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum CalAction {
+    /// Starts a session and follows its progress (Ctrl-C stops following;
+    /// the session goes on until stop, commit or abort).
+    Start {
+        #[arg(long, value_parser = ["level", "3d", "swing", "three-heading"])]
+        mode: String,
+        /// The profile a commit will write (e.g. motor-on).
+        #[arg(long, default_value = "default")]
+        profile: String,
+        /// Return after the start instead of following.
+        #[arg(long)]
+        no_follow: bool,
+    },
+    /// Fits and judges what was collected.
+    Stop,
+    /// Saves the accepted fit as the profile, makes it active and applies it.
+    Commit,
+    /// Drops the session.
+    Abort,
+    /// The session now.
+    Status,
+    /// A known magnetic heading now (swing and three-heading modes).
+    Reference {
+        #[arg(long, allow_hyphen_values = true, value_name = "DEG")]
+        heading: f64,
+    },
+    /// The stored profiles with their age.
+    Profiles,
+    /// Makes a stored profile the active one and applies it.
+    Activate { name: String },
 }
 
 /// A failure reported to the user: exit 1.
@@ -237,14 +320,9 @@ fn status_text(s: &Status) -> String {
         s.core.offset_refreshes,
         s.core.offset_jumps
     ));
-    line(format!(
-        "calibration: {}",
-        if s.calibrated {
-            "active"
-        } else {
-            "none (uncalibrated)"
-        }
-    ));
+    for l in calibration_status_text(s) {
+        line(l);
+    }
     line(format!(
         "declination: {}",
         match (s.declination.deg, s.declination.source) {
@@ -394,7 +472,11 @@ fn replay(
         None => CompassConfig::default(),
     };
     if let Some(cal) = calibration {
-        cfg.iron = Some(recording::load_calibration(cal)?);
+        let c = offline::load_calibration_any(cal).map_err(Failure)?;
+        cfg.iron = Some(c.iron);
+        if let Some(d) = c.deviation {
+            cfg.deviation = d;
+        }
     }
     let rec = recording::read_file(file)?;
     for a in recording::replay(&rec.rows, cfg) {
@@ -407,6 +489,603 @@ fn replay(
         if !out(&line) {
             break;
         }
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// Calibration
+// ---------------------------------------------------------------------------
+
+fn age_text(s: f64) -> String {
+    if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.0} min", s / 60.0)
+    } else if s < 2.0 * 86400.0 {
+        format!("{:.1} h", s / 3600.0)
+    } else {
+        format!("{:.1} days", s / 86400.0)
+    }
+}
+
+fn calibration_status_text(s: &Status) -> Vec<String> {
+    let c = &s.calibration;
+    let mut out = Vec::new();
+    let what = match c.source.as_str() {
+        "profile" | "file" => format!(
+            "{} \"{}\"{}{}{}",
+            if c.source == "file" {
+                "file profile"
+            } else {
+                "profile"
+            },
+            c.profile.as_deref().unwrap_or(""),
+            c.mode
+                .as_ref()
+                .map(|m| format!(" ({m})"))
+                .unwrap_or_default(),
+            c.age_s
+                .map(|a| format!(", {} old", age_text(a)))
+                .unwrap_or_default(),
+            if c.deviation {
+                ", deviation curve applied"
+            } else {
+                ""
+            }
+        ),
+        "sim" => "the simulator's start calibration".into(),
+        _ => "none (uncalibrated)".into(),
+    };
+    out.push(format!("calibration: {what}; store {}", c.store));
+    if let Some(p) = &c.problem {
+        out.push(format!("  problem: {p}"));
+    }
+    if let Some(sess) = &c.session {
+        out.push(format!("  session: {}", cal_line(sess)));
+    }
+    out
+}
+
+fn opt_num(v: Option<f64>, decimals: usize, unit: &str) -> String {
+    match v {
+        Some(x) => format!("{x:.decimals$}{unit}"),
+        None => "-".into(),
+    }
+}
+
+/// One line for a progress or status report.
+fn cal_line(c: &Cal) -> String {
+    let mut s = format!(
+        "[{:>6.1} s] {} {} \"{}\": {} points",
+        c.elapsed_s.unwrap_or(0.0),
+        c.state,
+        c.mode.as_deref().unwrap_or("?"),
+        c.profile.as_deref().unwrap_or(""),
+        c.points.unwrap_or(0)
+    );
+    if c.references.unwrap_or(0) > 0 || matches!(c.mode.as_deref(), Some("swing" | "three-heading"))
+    {
+        s.push_str(&format!(", {} references", c.references.unwrap_or(0)));
+    }
+    s.push_str(&format!(
+        ", coverage {}, gap {}, fit error {}, field {}",
+        opt_num(c.coverage_pct, 0, " %"),
+        opt_num(c.largest_gap_deg, 0, " deg"),
+        opt_num(c.fit_error_pct, 2, " %"),
+        opt_num(c.field_ut, 1, " uT")
+    ));
+    if c.lost.unwrap_or(0) > 0 {
+        s.push_str(&format!(", {} lost", c.lost.unwrap_or(0)));
+    }
+    match c.ready {
+        Some(true) => s.push_str("  READY: stop to fit"),
+        Some(false) if !c.reasons.is_empty() => {
+            s.push_str(&format!("  not yet: {}", c.reasons.join("; ")))
+        }
+        _ => {}
+    }
+    s
+}
+
+fn fit_lines(f: &CalFit) -> Vec<String> {
+    let mut out = Vec::new();
+    if let Some(o) = f.offset_ut {
+        out.push(format!(
+            "  offset (uT):      {:>9.3} {:>9.3} {:>9.3}",
+            o[0], o[1], o[2]
+        ));
+    }
+    if let Some(m) = f.matrix {
+        for (i, r) in m.iter().enumerate() {
+            out.push(format!(
+                "  {}{:>9.5} {:>9.5} {:>9.5}",
+                if i == 0 {
+                    "soft iron matrix: "
+                } else {
+                    "                  "
+                },
+                r[0],
+                r[1],
+                r[2]
+            ));
+        }
+    }
+    let mut fig = Vec::new();
+    if let Some(v) = f.field_ut {
+        fig.push(format!(
+            "field {v:.2} uT{}",
+            f.expected_field_ut
+                .map(|e| format!(" (expected {e:.2})"))
+                .unwrap_or_default()
+        ));
+    }
+    if let Some(v) = f.corrected_field_ut {
+        fig.push(format!("corrected field {v:.2} uT"));
+    }
+    if let Some(v) = f.residual_pct {
+        fig.push(format!(
+            "residual {v:.2} %{}",
+            f.residual_ut
+                .map(|u| format!(" ({u:.3} uT)"))
+                .unwrap_or_default()
+        ));
+    }
+    if let Some(v) = f.residual_deg {
+        fig.push(format!("residual {v:.2} deg"));
+    }
+    if !fig.is_empty() {
+        out.push(format!("  {}", fig.join(", ")));
+    }
+    let mut cov = vec![format!("{} points", f.points)];
+    if f.rejected_outliers > 0 {
+        cov.push(format!("{} outliers left out", f.rejected_outliers));
+    }
+    if let Some(v) = f.coverage_pct {
+        cov.push(format!("heading coverage {v:.0} %"));
+    }
+    if let Some(v) = f.largest_gap_deg {
+        cov.push(format!("largest gap {v:.0} deg"));
+    }
+    if let Some(v) = f.sphere_coverage_pct {
+        cov.push(format!("sphere coverage {v:.0} %"));
+    }
+    if let Some(v) = f.dip_deg {
+        cov.push(format!(
+            "dip {v:.1}{} deg",
+            f.dip_std_deg
+                .map(|s| format!(" +- {s:.1}"))
+                .unwrap_or_default()
+        ));
+    }
+    if let Some(v) = f.turn_rate_deg_s {
+        cov.push(format!("turn rate {v:.1} deg/s"));
+    }
+    out.push(format!("  {}", cov.join(", ")));
+    if let Some(d) = f.deviation_deg {
+        out.push(format!(
+            "  deviation A {:+.2}  B {:+.2}  C {:+.2}  D {:+.2}  E {:+.2} deg",
+            d[0], d[1], d[2], d[3], d[4]
+        ));
+    }
+    out
+}
+
+fn profiles_lines(c: &Cal) -> Vec<String> {
+    let mut out = Vec::new();
+    let list = c.profiles.as_deref().unwrap_or(&[]);
+    if list.is_empty() {
+        out.push("no stored calibration profiles".into());
+    }
+    for p in list {
+        out.push(format!(
+            "{} {:<20} {:<13} {:>10} old  {:>5} points  field {:>6.2} uT  residual {:.3} uT{}",
+            if p.active { "*" } else { " " },
+            p.name,
+            p.mode,
+            p.age_s.map(age_text).unwrap_or_else(|| "?".into()),
+            p.points,
+            p.field_ut,
+            p.residual_ut,
+            if p.deviation_deg.is_some() {
+                "  +deviation"
+            } else {
+                ""
+            }
+        ));
+    }
+    if let Some(r) = &c.running {
+        if !r.active {
+            out.push(format!(
+                "running: \"{}\" (not the store's active profile)",
+                r.name
+            ));
+        }
+    }
+    if let Some(m) = &c.message {
+        out.push(m.clone());
+    }
+    out
+}
+
+/// The text of a `CAL` report.
+fn cal_text(c: &Cal) -> Vec<String> {
+    let mut out = Vec::new();
+    match c.event.as_str() {
+        "progress" | "status" if c.state != "idle" => {
+            out.push(cal_line(c));
+            if c.state == "accepted" {
+                if let Some(f) = &c.fit {
+                    out.extend(fit_lines(f));
+                }
+                out.push("accepted fit waiting: commit or abort".into());
+            }
+        }
+        "started" => {
+            out.push(format!(
+                "calibration started: {} for profile \"{}\"{}",
+                c.mode.as_deref().unwrap_or("?"),
+                c.profile.as_deref().unwrap_or(""),
+                c.record
+                    .as_ref()
+                    .map(|r| format!(", recording {r}"))
+                    .unwrap_or_default()
+            ));
+            if let Some(m) = &c.message {
+                out.push(m.clone());
+            }
+        }
+        "reference" => {
+            if let Some(r) = &c.reference {
+                out.push(format!(
+                    "reference {:.1} deg: compass read {:.1}, deviation {:+.1} deg",
+                    r.known_deg, r.compass_deg, r.deviation_deg
+                ));
+            }
+            out.push(cal_line(c));
+        }
+        "stopped" => {
+            let verdict = c.verdict.as_deref().unwrap_or("?");
+            out.push(format!(
+                "{} calibration {verdict}",
+                c.mode.as_deref().unwrap_or("?")
+            ));
+            for r in &c.reasons {
+                out.push(format!("  - {r}"));
+            }
+            if let Some(f) = &c.fit {
+                out.extend(fit_lines(f));
+            }
+            if let Some(m) = &c.message {
+                out.push(m.clone());
+            }
+        }
+        "profiles" | "activated" => {
+            if let Some(p) = &c.profile {
+                out.push(format!("activated profile \"{p}\""));
+            }
+            out.extend(profiles_lines(c));
+        }
+        _ => {
+            if let Some(m) = &c.message {
+                out.push(m.clone());
+            } else {
+                out.push(format!("{} ({})", c.event, c.state));
+            }
+        }
+    }
+    out
+}
+
+fn print_cal(line: &str, c: &Cal, json: bool) -> bool {
+    if json {
+        out(line)
+    } else {
+        cal_text(c).iter().all(|l| out(l))
+    }
+}
+
+fn as_cal(v: serde_json::Value) -> Result<Cal, Failure> {
+    match serde_json::from_value::<Reply>(v)? {
+        Reply::Cal(c) => Ok(*c),
+        other => Err(Failure(format!(
+            "compassd answered with another report: {other:?}"
+        ))),
+    }
+}
+
+fn calibrate(path: &Path, action: &CalAction, json: bool) -> Result<(), Failure> {
+    let (name, mut req, follow) = match action {
+        CalAction::Start {
+            mode,
+            profile,
+            no_follow,
+        } => (
+            "start",
+            serde_json::json!({"mode": mode, "profile": profile}),
+            !*no_follow,
+        ),
+        CalAction::Stop => ("stop", serde_json::json!({}), false),
+        CalAction::Commit => ("commit", serde_json::json!({}), false),
+        CalAction::Abort => ("abort", serde_json::json!({}), false),
+        CalAction::Status => ("status", serde_json::json!({}), false),
+        CalAction::Reference { heading } => (
+            "reference",
+            serde_json::json!({"heading_deg": heading}),
+            false,
+        ),
+        CalAction::Profiles => ("profiles", serde_json::json!({}), false),
+        CalAction::Activate { name } => ("activate", serde_json::json!({"profile": name}), false),
+    };
+    req["cmd"] = "calibrate".into();
+    req["action"] = name.into();
+    let mut c = Client::connect(path)?;
+    // A stop may fit thousands of points: allow for it, but not for ever.
+    c.reader
+        .get_ref()
+        .set_read_timeout(Some(Duration::from_secs(30)))?;
+    c.send(req)?;
+    let (line, v) = c.reply()?;
+    let cal = as_cal(v)?;
+    if !print_cal(&line, &cal, json) {
+        return Ok(());
+    }
+    if cal.event == "stopped" && cal.verdict.as_deref() == Some("refused") {
+        return Err(Failure(
+            "calibration refused (see the reasons above)".into(),
+        ));
+    }
+    if !follow {
+        return Ok(());
+    }
+    if !json {
+        out("following progress; Ctrl-C stops following (the session goes on: calibrate stop, commit or abort)");
+    }
+    c.reader.get_ref().set_read_timeout(None)?;
+    while let Some((line, v)) = c.next()? {
+        if v["class"] == "ERROR" {
+            return Err(Failure(format!(
+                "compassd: {}",
+                v["message"].as_str().unwrap_or("error")
+            )));
+        }
+        let Ok(cal) = as_cal(v) else { continue };
+        if !print_cal(&line, &cal, json) {
+            return Ok(());
+        }
+        match (cal.event.as_str(), cal.verdict.as_deref()) {
+            ("stopped", Some("accepted")) => {
+                if !json {
+                    out("commit with: compassctl calibrate commit");
+                }
+                return Ok(());
+            }
+            ("committed", _) | ("aborted", _) => return Ok(()),
+            _ => {}
+        }
+    }
+    Err(Failure("compassd closed the connection".into()))
+}
+
+struct FitArgs<'a> {
+    file: &'a Path,
+    config: Option<&'a Path>,
+    mode: FitMode,
+    output: Option<&'a Path>,
+    profile: &'a str,
+    expected_ut: Option<f64>,
+    svg: Option<&'a Path>,
+    json: bool,
+}
+
+fn write_text(path: &Path, text: &str) -> Result<(), Failure> {
+    std::fs::write(path, text).map_err(|e| {
+        Failure(format!(
+            "{}: cannot write: {}",
+            path.display(),
+            config::io_message(&e)
+        ))
+    })
+}
+
+fn fit(a: &FitArgs) -> Result<(), Failure> {
+    let (mag_mounting, accel_mounting, gates) = match a.config {
+        Some(p) => {
+            let loaded = config::load_validated(config::ConfigSource::read(p)?, &[])
+                .map_err(|e| Failure(e.lines().join("\n")))?;
+            let c = &loaded.config;
+            (
+                c.core.mounting()?,
+                compassd::core::Mounting::from_name(&c.core.accel_mounting)?,
+                compassd::daemon::calibration::gates(&c.calibration)?,
+            )
+        }
+        None => (
+            compassd::core::Mounting::identity(),
+            compassd::core::Mounting::identity(),
+            compassd::calib::Gates::default(),
+        ),
+    };
+    store::check_profile_name(a.profile)?;
+    let name = a.file.display().to_string();
+    let rec = recording::read_file(a.file)?;
+    let input = offline::input_from_recording(&name, &rec, &mag_mounting, &accel_mounting)?;
+    let f = offline::fit(&input, a.mode, &gates, a.expected_ut)?;
+    let desc = CalFit::describe(
+        &f.fitted,
+        &f.quality,
+        Some(&f.applied),
+        Some(f.corrected_field_ut),
+    );
+    let (verdict, reasons) = match &f.verdict {
+        compassd::calib::Verdict::Accepted => ("accepted", Vec::new()),
+        compassd::calib::Verdict::Refused(r) => {
+            ("refused", r.iter().map(|r| r.to_string()).collect())
+        }
+    };
+    let mut written = None;
+    if let Some(out_path) = a.output {
+        if let Some(p) = offline::profile(&f, &now_rfc3339(), &name) {
+            let file = store::CalibrationFile::single(a.profile, p);
+            store::write_calibration_file(out_path, &file)?;
+            written = Some(out_path.display().to_string());
+        }
+    }
+    if let Some(svg) = a.svg {
+        let raw = offline::horizontal_points(&input, None);
+        let corrected = offline::horizontal_points(&input, Some(&f.applied));
+        let title = format!(
+            "{} ({} fit): raw and corrected, horizontal plane",
+            a.file.file_name().and_then(|n| n.to_str()).unwrap_or(""),
+            a.mode
+        );
+        write_text(svg, &plot::field_plane(&title, &raw, &corrected))?;
+    }
+    if a.json {
+        let v = serde_json::json!({
+            "class": "FIT",
+            "file": name,
+            "unit": rec.mag_unit,
+            "rows": rec.rows.len(),
+            "tilt": input.tilt.is_some(),
+            "mode": a.mode.to_string(),
+            "verdict": verdict,
+            "reasons": reasons,
+            "fit": desc,
+            "output": written,
+        });
+        out(&v.to_string());
+    } else {
+        out(&format!(
+            "{name}: {} rows{}, {} fit {verdict}",
+            rec.rows.len(),
+            rec.mag_unit
+                .as_ref()
+                .map(|u| format!(" ({u}, converted to uT)"))
+                .unwrap_or_else(|| " (no unit in the header: numbers taken as uT)".into()),
+            a.mode
+        ));
+        for r in &reasons {
+            out(&format!("  - {r}"));
+        }
+        for l in fit_lines(&desc) {
+            out(&l);
+        }
+        if let Some(w) = &written {
+            out(&format!("wrote {w} (profile \"{}\")", a.profile));
+        }
+    }
+    if verdict == "refused" {
+        let mut msg = "fit refused".to_string();
+        if a.output.is_some() {
+            msg.push_str("; no calibration file written");
+        }
+        return Err(Failure(msg));
+    }
+    Ok(())
+}
+
+fn deviation(
+    path: &Path,
+    calibration: Option<&Path>,
+    svg: Option<&Path>,
+    json: bool,
+) -> Result<(), Failure> {
+    let (source, coeffs, points): (String, Option<[f64; 5]>, Vec<SwingPoint>) = match calibration {
+        Some(f) => {
+            let c = offline::load_calibration_any(f).map_err(Failure)?;
+            match c.profile {
+                Some((n, p)) => (
+                    format!("{} profile \"{n}\"", f.display()),
+                    p.coeffs_deg,
+                    parse_swing_note(&p.notes),
+                ),
+                None => (f.display().to_string(), None, Vec::new()),
+            }
+        }
+        None => {
+            let mut c = Client::connect(path)?;
+            c.reader
+                .get_ref()
+                .set_read_timeout(Some(Duration::from_secs(5)))?;
+            c.send(serde_json::json!({"cmd": "calibrate", "action": "profiles"}))?;
+            let (_, v) = c.reply()?;
+            let cal = as_cal(v)?;
+            let running: Option<ProfileInfo> = cal.running.clone();
+            match running {
+                Some(p) => (
+                    format!("the daemon's profile \"{}\"", p.name),
+                    p.deviation_deg,
+                    p.swing,
+                ),
+                None => {
+                    return Err(Failure(
+                        "the daemon runs no stored calibration profile (calibrate profiles)".into(),
+                    ))
+                }
+            }
+        }
+    };
+    let curve = compassd::calib::Deviation {
+        a_deg: coeffs.map(|c| c[0]).unwrap_or(0.0),
+        b_deg: coeffs.map(|c| c[1]).unwrap_or(0.0),
+        c_deg: coeffs.map(|c| c[2]).unwrap_or(0.0),
+        d_deg: coeffs.map(|c| c[3]).unwrap_or(0.0),
+        e_deg: coeffs.map(|c| c[4]).unwrap_or(0.0),
+    };
+    let table = curve.table(15.0);
+    let measured: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| {
+            let d = (p.known_deg - p.compass_deg).rem_euclid(360.0);
+            (p.compass_deg, if d > 180.0 { d - 360.0 } else { d })
+        })
+        .collect();
+    if let Some(svg) = svg {
+        let title = format!("Deviation card: {source}");
+        let c = [
+            curve.a_deg,
+            curve.b_deg,
+            curve.c_deg,
+            curve.d_deg,
+            curve.e_deg,
+        ];
+        write_text(svg, &plot::deviation_card(&title, c, &measured))?;
+    }
+    if json {
+        let rows: Vec<serde_json::Value> = table
+            .iter()
+            .map(|(h, d)| serde_json::json!({"compass_deg": h, "deviation_deg": (d * 100.0).round() / 100.0}))
+            .collect();
+        out(&serde_json::json!({
+            "class": "DEVIATION",
+            "source": source,
+            "coeffs_deg": coeffs,
+            "table": rows,
+            "points": points,
+        })
+        .to_string());
+        return Ok(());
+    }
+    out(&format!("Deviation card: {source}"));
+    match coeffs {
+        Some(c) => out(&format!(
+            "d = {:+.2} {:+.2} sin h {:+.2} cos h {:+.2} sin 2h {:+.2} cos 2h (deg, east +)",
+            c[0], c[1], c[2], c[3], c[4]
+        )),
+        None => out("no deviation curve (a compass swing makes one: calibrate start --mode swing); the table is zero"),
+    };
+    out("compass  deviation  magnetic");
+    for (h, d) in &table {
+        let m = (h + d).rem_euclid(360.0);
+        out(&format!(
+            "  {h:03.0}     {:>5.1} {}     {m:05.1}",
+            d.abs(),
+            if *d < 0.0 { "W" } else { "E" }
+        ));
+    }
+    if !measured.is_empty() {
+        out(&format!("{} measured points", measured.len()));
     }
     Ok(())
 }
@@ -424,6 +1103,31 @@ fn main() -> ExitCode {
             calibration,
             json,
         } => replay(file, config.as_deref(), calibration.as_deref(), *json),
+        Command::Calibrate { json, action } => calibrate(&path, action, *json),
+        Command::Fit {
+            file,
+            config,
+            mode,
+            output,
+            profile,
+            expected_ut,
+            svg,
+            json,
+        } => fit(&FitArgs {
+            file,
+            config: config.as_deref(),
+            mode: *mode,
+            output: output.as_deref(),
+            profile,
+            expected_ut: *expected_ut,
+            svg: svg.as_deref(),
+            json: *json,
+        }),
+        Command::Deviation {
+            calibration,
+            svg,
+            json,
+        } => deviation(&path, calibration.as_deref(), svg.as_deref(), *json),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

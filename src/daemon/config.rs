@@ -24,6 +24,7 @@ pub struct Config {
     pub core: CoreConfig,
     pub declination: DeclinationConfig,
     pub nmea: NmeaConfig,
+    pub calibration: super::calibration::CalibrationConfig,
     /// The simulator's settings, read by the simulator backend.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sim: Option<toml::Table>,
@@ -715,6 +716,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
     if c.daemon.state_dir.as_os_str().is_empty() {
         out.push(problem("daemon.state_dir", "must not be empty"));
     }
+    out.extend(super::calibration::validate(&c.calibration));
     if let Err(e) = tracing_subscriber::EnvFilter::try_new(&c.daemon.log) {
         out.push(problem(
             "daemon.log",
@@ -952,6 +954,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
 /// directory exists, the devices named exist.
 pub fn check_system(c: &Config) -> Vec<Problem> {
     let mut out = super::backend::check_devices(c);
+    out.extend(super::calibration::check_system(&c.calibration));
     for (key, g) in [
         ("socket.group", &c.socket.group),
         ("socket.admin_group", &c.socket.admin_group),

@@ -10,6 +10,7 @@
 //! core's job.
 
 pub mod backend;
+pub mod calibration;
 pub mod config;
 pub mod nmea_out;
 pub mod rate;
@@ -61,6 +62,8 @@ pub enum DaemonError {
     Serial { path: String, message: String },
     #[error("nmea.udp.target {target}: {message}")]
     Udp { target: String, message: String },
+    #[error("daemon.state_dir {path}: {message}")]
+    StateDir { path: String, message: String },
     #[error("--record {path}: {message}")]
     Record { path: String, message: String },
     #[error("cannot start: {0}")]
@@ -178,7 +181,9 @@ pub async fn serve(
     let mut loaded = opts.loaded;
     let cfg = loaded.config.clone();
     let built = backend::build(&cfg)?;
-    let compass_cfg = built.compass;
+    let mut compass_cfg = built.compass;
+    let cal_settings = calibration::Settings::from_config(&cfg, compass_cfg.expected_field)?;
+    let cal_started = calibration::load_at_start(&cfg, &mut compass_cfg)?;
     let source: Box<dyn crate::acquisition::SensorSource> = if built.publish_truth {
         built.source
     } else {
@@ -246,7 +251,6 @@ pub async fn serve(
 
     // Acquisition.
     let (tx, template_rx) = broadcast::channel::<Arc<Published>>(REPORT_CHANNEL_CAPACITY);
-    let calibrated = compass_cfg.iron.is_some();
     let declination = DeclinationStatus {
         deg: compass_cfg.declination.map(|d| d.0),
         source: compass_cfg
@@ -261,6 +265,14 @@ pub async fn serve(
     let acq = acquisition::spawn(source, Compass::new(compass_cfg), tx.clone())
         .map_err(|e| DaemonError::Start(format!("acquisition thread: {}", io_message(&e))))?;
 
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let calibration = calibration::Service::new(
+        cal_started,
+        cal_settings,
+        acq.commands.clone(),
+        template_rx.resubscribe(),
+        stop_rx.clone(),
+    );
     let (latest_tx, latest_rx) = watch::channel::<Option<Arc<Published>>>(None);
     let shared = Arc::new(Shared {
         started: Instant::now(),
@@ -274,14 +286,11 @@ pub async fn serve(
         publishers: Mutex::new(Vec::new()),
         sinks: Mutex::new(Vec::new()),
         latest: latest_rx,
-        live: Mutex::new(Live {
-            declination,
-            calibrated,
-        }),
+        live: Mutex::new(Live { declination }),
         admin_gid,
         admin_group: cfg.socket.admin_group.clone(),
+        calibration,
     });
-    let (stop_tx, stop_rx) = watch::channel(false);
     let mut tasks = tokio::task::JoinSet::new();
 
     // The poll cache.

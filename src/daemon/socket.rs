@@ -504,9 +504,17 @@ impl<'a> Connection<'a> {
             }
             Request::Status => Some(Reply::Status(Box::new(self.ctx.shared.status()))),
             Request::Version => Some(Reply::Version(Version::current())),
-            Request::Calibrate { action, .. } => Some(Reply::error(format!(
-                "calibrate {action}: calibration is not available in this build"
-            ))),
+            Request::Calibrate { action, args } => {
+                let caller = super::calibration::Caller {
+                    uid: self.cred.map(|c| c.uid),
+                    pid: self.cred.and_then(|c| c.pid),
+                    admin: self
+                        .cred
+                        .is_some_and(|c| is_admin(&c, self.ctx.shared.admin_gid)),
+                };
+                let calibration = self.ctx.shared.calibration.clone();
+                Some(calibration.request(&action, &args, caller, &self.out).await)
+            }
         }
     }
 

@@ -102,7 +102,6 @@ impl SinkCounters {
 #[derive(Debug, Clone, Default)]
 pub struct Live {
     pub declination: DeclinationStatus,
-    pub calibrated: bool,
 }
 
 /// Everything `STATUS` reads.
@@ -123,6 +122,8 @@ pub struct Shared {
     /// Group id allowed to change state, besides root.
     pub admin_gid: Option<u32>,
     pub admin_group: Option<String>,
+    /// The calibration store and session.
+    pub calibration: Arc<super::calibration::Service>,
 }
 
 impl Shared {
@@ -189,7 +190,7 @@ impl Shared {
                 offset_estimate: acq.offset_estimate,
                 offset_rate_per_s: acq.offset_rate_per_s,
             },
-            calibrated: live.calibrated,
+            calibrated: self.calibration.is_calibrated(),
             declination: live.declination,
             last_report,
             outputs: OutputsStatus {
@@ -205,6 +206,7 @@ impl Shared {
                 nmea: sinks,
                 publishers,
             },
+            calibration: self.calibration.status(),
         }
     }
 }

@@ -1,0 +1,1543 @@
+//! Calibration in the running daemon: which calibration the core starts
+//! with (the store in the state directory), and the one calibration session
+//! that `{"cmd":"calibrate",...}` drives over the socket.
+//!
+//! Owns: the `[calibration]` configuration section; the choice of the
+//! starting calibration (the store's profile, else `calibration.file`, else
+//! the simulator's start calibration, else none: a corrupt store means none);
+//! the session around the pure [`CalSession`]: its `CAL` progress stream to
+//! the client that started it, the recording of its raw samples, `stop` (fit
+//! and verdict) and `commit` (persist atomically, then apply to the core).
+//!
+//! Must never: block the acquisition thread (samples come from the report
+//! broadcast; a session that falls behind loses old reports and counts
+//! them), apply a fit the gates refused, or change the running calibration
+//! when saving it failed. Fits and file writes run on tokio's blocking pool,
+//! never on its workers.
+
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::{broadcast, mpsc, watch};
+
+use crate::acquisition::{CoreCommand, Published};
+use crate::calib::{CalMode, CalResult, CalSession, Fitted, Gates, IronCalibration, Refusal};
+use crate::core::{Attitude, CompassConfig, DeviationCurve, ExpectedField, IronCorrection};
+use crate::protocol::{
+    round_to, Cal, CalFit, CalReference, CalibrationStatus, ProfileInfo, Reply, SwingPoint,
+    CALIBRATE_ACTIONS,
+};
+use crate::recording;
+use crate::store::{
+    check_profile_name, load_calibration_file, CalibrationMode, CalibrationStore, LoadOutcome,
+    Profile,
+};
+
+use super::config::{io_message, Config, ConfigError, Problem};
+use super::{stopped, DaemonError};
+
+/// Recordings of sessions kept in the state directory; older ones are
+/// removed when a session starts.
+pub const KEEP_RECORDINGS: usize = 20;
+/// Progress reports per second while a session runs.
+pub const PROGRESS_PERIOD: Duration = Duration::from_secs(1);
+/// Rows the raw recorder may fall behind before it drops (and counts) rows.
+const RECORD_QUEUE_ROWS: usize = 4096;
+
+/// `[calibration]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Profile to run at start; absent: the store's active profile.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<String>,
+    /// A calibration file (`compassctl fit --output`), used when the store
+    /// has no active profile.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+    /// Write each session's raw samples as a recording in the state
+    /// directory (`compassctl fit` refits it).
+    pub record_raw: bool,
+    /// Overrides of the quality gates (`calib::Gates` field names).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gates: Option<toml::Table>,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        CalibrationConfig {
+            profile: None,
+            file: None,
+            record_raw: true,
+            gates: None,
+        }
+    }
+}
+
+fn problem(key: &str, message: impl Into<String>) -> Problem {
+    Problem {
+        key: key.to_string(),
+        message: message.into(),
+        location: None,
+    }
+}
+
+/// The gates with the configured overrides. Unknown gate names are errors;
+/// an integer is accepted where the gate is a number of any kind.
+pub fn gates(cfg: &CalibrationConfig) -> Result<Gates, Problem> {
+    let Some(table) = &cfg.gates else {
+        return Ok(Gates::default());
+    };
+    let defaults = match toml::Value::try_from(Gates::default()) {
+        Ok(toml::Value::Table(t)) => t,
+        _ => toml::Table::new(),
+    };
+    let mut merged = defaults.clone();
+    for (k, v) in table {
+        let key = format!("calibration.gates.{k}");
+        let Some(default) = defaults.get(k) else {
+            return Err(problem(
+                &key,
+                format!(
+                    "unknown gate; known: {}",
+                    defaults.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            ));
+        };
+        merged.insert(k.clone(), widen(v, default));
+    }
+    let g: Gates = toml::Value::Table(merged.clone())
+        .try_into()
+        .map_err(|e: toml::de::Error| problem("calibration.gates", e.message().trim()))?;
+    for (k, v) in &merged {
+        let key = format!("calibration.gates.{k}");
+        let numbers: Vec<f64> = match v {
+            toml::Value::Float(f) => vec![*f],
+            toml::Value::Integer(i) => vec![*i as f64],
+            toml::Value::Array(a) => a.iter().filter_map(|x| x.as_float()).collect(),
+            _ => vec![],
+        };
+        if numbers.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+            return Err(problem(&key, "must be finite and not negative"));
+        }
+        if numbers.len() == 2 && !(numbers[0] < numbers[1]) {
+            return Err(problem(
+                &key,
+                format!("range [{}, {}] is empty", numbers[0], numbers[1]),
+            ));
+        }
+    }
+    Ok(g)
+}
+
+/// An integer (or an array of integers) where the default is a float.
+fn widen(v: &toml::Value, default: &toml::Value) -> toml::Value {
+    match (v, default) {
+        (toml::Value::Integer(i), toml::Value::Float(_)) => toml::Value::Float(*i as f64),
+        (toml::Value::Array(a), toml::Value::Array(d)) if !d.is_empty() => toml::Value::Array(
+            a.iter()
+                .map(|x| widen(x, &d[0]))
+                .collect::<Vec<toml::Value>>(),
+        ),
+        _ => v.clone(),
+    }
+}
+
+/// Problems in `[calibration]` (no file access).
+pub fn validate(cfg: &CalibrationConfig) -> Vec<Problem> {
+    let mut out = Vec::new();
+    if let Some(name) = &cfg.profile {
+        if let Err(e) = check_profile_name(name) {
+            out.push(problem("calibration.profile", e.to_string()));
+        }
+    }
+    if let Some(f) = &cfg.file {
+        if f.as_os_str().is_empty() {
+            out.push(problem("calibration.file", "must not be empty"));
+        }
+    }
+    if let Err(p) = gates(cfg) {
+        out.push(p);
+    }
+    out
+}
+
+/// `--check`: the calibration file loads.
+pub fn check_system(cfg: &CalibrationConfig) -> Vec<Problem> {
+    match &cfg.file {
+        Some(path) => match load_file_profile(path) {
+            Ok(_) => vec![],
+            Err(p) => vec![p],
+        },
+        None => vec![],
+    }
+}
+
+fn load_file_profile(path: &Path) -> Result<(String, Profile), Problem> {
+    let file =
+        load_calibration_file(path).map_err(|e| problem("calibration.file", e.to_string()))?;
+    match file.chosen_profile() {
+        Some((n, p)) => Ok((n.to_string(), p.clone())),
+        None => Err(problem(
+            "calibration.file",
+            format!(
+                "{}: {} profiles and none is active; set active = \"NAME\" in it",
+                path.display(),
+                file.profiles.len()
+            ),
+        )),
+    }
+}
+
+/// What the core runs with.
+#[derive(Debug, Clone, PartialEq)]
+struct Running {
+    /// "profile", "file", "sim" or "none".
+    source: &'static str,
+    name: Option<String>,
+    profile: Option<Profile>,
+    iron: Option<IronCorrection>,
+    deviation: Option<DeviationCurve>,
+}
+
+impl Running {
+    fn none() -> Running {
+        Running {
+            source: "none",
+            name: None,
+            profile: None,
+            iron: None,
+            deviation: None,
+        }
+    }
+    fn from_profile(source: &'static str, name: &str, p: &Profile) -> Running {
+        Running {
+            source,
+            name: Some(name.to_string()),
+            profile: Some(p.clone()),
+            iron: Some(p.iron_correction()),
+            deviation: p.deviation(),
+        }
+    }
+}
+
+/// The store and the starting calibration, from [`load_at_start`].
+#[derive(Debug)]
+pub struct Started {
+    store: CalibrationStore,
+    running: Running,
+    problem: Option<String>,
+}
+
+/// Opens the calibration store in `daemon.state_dir` (creating the
+/// directory) and sets the core's starting calibration in `compass`: the
+/// store's profile (`calibration.profile`, else its active one), else
+/// `calibration.file`, else what the backend set (the simulator's start
+/// calibration), else none. A corrupt store is moved aside and reported, and
+/// the daemon then runs uncalibrated.
+pub fn load_at_start(cfg: &Config, compass: &mut CompassConfig) -> Result<Started, DaemonError> {
+    let dir = &cfg.daemon.state_dir;
+    std::fs::create_dir_all(dir).map_err(|e| DaemonError::StateDir {
+        path: dir.display().to_string(),
+        message: format!("cannot create: {}", io_message(&e)),
+    })?;
+    let backend_iron = compass.iron.take();
+    let (store, outcome) = CalibrationStore::open(dir);
+    let path = store.path().display().to_string();
+    let mut problem_text = None;
+    let mut chosen: Option<Running> = None;
+    match &outcome {
+        LoadOutcome::Loaded | LoadOutcome::Missing => {
+            if let Some(name) = &cfg.calibration.profile {
+                match store.profiles().get(name) {
+                    Some(p) => chosen = Some(Running::from_profile("profile", name, p)),
+                    None => tracing::warn!(
+                        "calibration.profile {name:?}: no such profile in {path} (profiles: {}); using the store's active profile",
+                        profile_names(store.profiles())
+                    ),
+                }
+            }
+            if chosen.is_none() {
+                if let Some((n, p)) = store.file().active_profile() {
+                    chosen = Some(Running::from_profile("profile", n, p));
+                }
+            }
+            if chosen.is_none() {
+                if let Some(file) = &cfg.calibration.file {
+                    let (n, p) = load_file_profile(file)
+                        .map_err(|p| DaemonError::Config(ConfigError::Invalid(vec![p])))?;
+                    chosen = Some(Running::from_profile("file", &n, &p));
+                }
+            }
+        }
+        LoadOutcome::Corrupt { moved_to, reason } => {
+            let text = format!(
+                "{reason}; moved aside to {}; running uncalibrated",
+                moved_to.display()
+            );
+            tracing::error!("calibration store: {text}");
+            problem_text = Some(text);
+        }
+        LoadOutcome::CorruptNotMoved { reason, move_error } => {
+            let text = format!(
+                "{reason}; {move_error}; running uncalibrated, and no calibration can be saved until it is moved away by hand"
+            );
+            tracing::error!("calibration store: {text}");
+            problem_text = Some(text);
+        }
+    }
+    let running = match chosen {
+        Some(r) => {
+            if let Some(p) = &r.profile {
+                compass.iron = Some(p.iron_correction());
+                compass.deviation = p.deviation().unwrap_or_default();
+                if compass.expected_field.is_none() {
+                    compass.expected_field = p.expected_field();
+                }
+            }
+            tracing::info!(
+                "calibration: profile {:?} ({})",
+                r.name.as_deref().unwrap_or(""),
+                if r.source == "file" {
+                    cfg.calibration
+                        .file
+                        .as_ref()
+                        .map(|f| f.display().to_string())
+                        .unwrap_or_default()
+                } else {
+                    path.clone()
+                }
+            );
+            r
+        }
+        None if problem_text.is_none() && backend_iron.is_some() => {
+            compass.iron = backend_iron;
+            tracing::info!(
+                "calibration: the simulator's start calibration (none stored in {path})"
+            );
+            Running {
+                source: "sim",
+                iron: backend_iron,
+                ..Running::none()
+            }
+        }
+        None => {
+            compass.iron = None;
+            if problem_text.is_none() {
+                tracing::info!(
+                    "calibration: none stored in {path}; running uncalibrated (compassctl calibrate start --mode level)"
+                );
+            }
+            Running::none()
+        }
+    };
+    Ok(Started {
+        store,
+        running,
+        problem: problem_text,
+    })
+}
+
+fn profile_names(p: &BTreeMap<String, Profile>) -> String {
+    if p.is_empty() {
+        "none".into()
+    } else {
+        p.keys().cloned().collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// Settings of the service, from the configuration and the backend.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub state_dir: PathBuf,
+    pub gates: Gates,
+    pub record_raw: bool,
+    /// The expected field the backend knows (World Magnetic Model), for the
+    /// field gates.
+    pub expected: Option<ExpectedField>,
+}
+
+impl Settings {
+    pub fn from_config(
+        cfg: &Config,
+        expected: Option<ExpectedField>,
+    ) -> Result<Settings, DaemonError> {
+        Ok(Settings {
+            state_dir: cfg.daemon.state_dir.clone(),
+            gates: gates(&cfg.calibration)
+                .map_err(|p| DaemonError::Config(ConfigError::Invalid(vec![p])))?,
+            record_raw: cfg.calibration.record_raw,
+            expected,
+        })
+    }
+}
+
+/// Who sent a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Caller {
+    pub uid: Option<u32>,
+    pub pid: Option<i32>,
+    /// Root or a member of the admin group.
+    pub admin: bool,
+}
+
+impl Caller {
+    fn text(&self) -> String {
+        match (self.uid, self.pid) {
+            (Some(u), Some(p)) => format!("uid {u} pid {p}"),
+            (Some(u), None) => format!("uid {u}"),
+            _ => "an unknown peer".into(),
+        }
+    }
+}
+
+/// The raw samples of a session, written on their own thread (file writes
+/// block).
+struct Recorder {
+    tx: Option<std::sync::mpsc::SyncSender<Attitude>>,
+    path: PathBuf,
+    dropped: u64,
+}
+
+impl Recorder {
+    fn start(dir: &Path, mode: CalMode, stamp: &str) -> Result<Recorder, String> {
+        prune_recordings(dir);
+        let path = dir.join(format!("calibration-{stamp}-{mode}.csv"));
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+            .map_err(|e| format!("{}: cannot create: {}", path.display(), io_message(&e)))?;
+        let mut writer = recording::Writer::new(BufWriter::new(file))
+            .map_err(|e| format!("{}: {}", path.display(), io_message(&e)))?;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Attitude>(RECORD_QUEUE_ROWS);
+        let shown = path.display().to_string();
+        std::thread::Builder::new()
+            .name("cal-recorder".into())
+            .spawn(move || {
+                for a in rx {
+                    if let Err(e) = writer.write(&a) {
+                        tracing::error!(
+                            "{shown}: calibration recording stopped: {}",
+                            io_message(&e)
+                        );
+                        return;
+                    }
+                }
+                if let Err(e) = writer.flush() {
+                    tracing::error!("{shown}: {}", io_message(&e));
+                }
+            })
+            .map_err(|e| format!("recorder thread: {}", io_message(&e)))?;
+        Ok(Recorder {
+            tx: Some(tx),
+            path,
+            dropped: 0,
+        })
+    }
+
+    fn push(&mut self, a: &Attitude) {
+        if let Some(tx) = &self.tx {
+            match tx.try_send(a.clone()) {
+                Ok(()) => {}
+                Err(std::sync::mpsc::TrySendError::Full(_)) => self.dropped += 1,
+                Err(std::sync::mpsc::TrySendError::Disconnected(_)) => self.tx = None,
+            }
+        }
+    }
+}
+
+/// Keeps the newest [`KEEP_RECORDINGS`] - 1 session recordings (names sort
+/// by time), so the new one makes [`KEEP_RECORDINGS`].
+fn prune_recordings(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let mut names: Vec<String> = entries
+        .flatten()
+        .filter_map(|e| e.file_name().to_str().map(str::to_string))
+        .filter(|n| n.starts_with("calibration-") && n.ends_with(".csv"))
+        .collect();
+    names.sort();
+    let excess = names.len().saturating_sub(KEEP_RECORDINGS - 1);
+    for n in names.iter().take(excess) {
+        let _ = std::fs::remove_file(dir.join(n));
+    }
+}
+
+/// The running session.
+struct Session {
+    id: u64,
+    cal: CalSession,
+    mode: CalMode,
+    profile: String,
+    owner: Caller,
+    started: Instant,
+    /// The starter's connection queue for `CAL` progress.
+    stream: Option<mpsc::Sender<String>>,
+    /// Set by an accepting `stop`: the session stops collecting and waits
+    /// for commit or abort.
+    accepted: Option<CalResult>,
+    lost: u64,
+    rejected: u64,
+    field_sum_ut: f64,
+    field_n: u64,
+    record: Option<Recorder>,
+}
+
+impl Session {
+    fn state(&self) -> &'static str {
+        if self.accepted.is_some() {
+            "accepted"
+        } else {
+            "collecting"
+        }
+    }
+
+    /// The counters every session report carries.
+    fn report(&self, event: &str) -> Cal {
+        let p = self.cal.progress();
+        Cal {
+            event: event.into(),
+            state: self.state().into(),
+            mode: Some(self.mode.to_string()),
+            profile: Some(self.profile.clone()),
+            owner: Some(self.owner.text()),
+            elapsed_s: Some(round_to(self.started.elapsed().as_secs_f64(), 0.1)),
+            points: Some(p.points),
+            received: Some(p.received),
+            references: Some(p.references),
+            lost: Some(self.lost),
+            record: self.record.as_ref().map(|r| r.path.display().to_string()),
+            ..Cal::default()
+        }
+    }
+
+    /// A report with the figures of a fit made now: whether `stop` would
+    /// accept it, and why not.
+    fn preview(&self, event: &str, gates: &Gates) -> Cal {
+        let mut c = self.report(event);
+        let p = self.cal.progress();
+        c.fit_error_pct = p.current_fit_error_pct.map(|v| round_to(v, 0.01));
+        c.field_ut = p.field_ut.map(|v| round_to(v, 0.01));
+        c.coverage_pct = p
+            .sphere_coverage
+            .map(|s| 100.0 * s)
+            .or(p.coverage_deg.map(|d| 100.0 * d / 360.0))
+            .map(|v| round_to(v, 0.1));
+        let quality = match self.cal.finish() {
+            Ok(r) => {
+                c.ready = Some(true);
+                Some(r.quality)
+            }
+            Err(refusal) => {
+                c.ready = Some(false);
+                c.reasons = refusal.reasons.iter().map(|r| r.to_string()).collect();
+                refusal.quality.map(|q| *q)
+            }
+        };
+        if let Some(q) = quality {
+            let f = CalFit::from_quality("", &q);
+            c.coverage_pct = f.sphere_coverage_pct.or(f.coverage_pct).or(c.coverage_pct);
+            c.largest_gap_deg = f.largest_gap_deg;
+            c.fit_error_pct = f
+                .residual_pct
+                .map(|v| round_to(v, 0.01))
+                .or(c.fit_error_pct);
+            c.field_ut = f.field_ut.map(|v| round_to(v, 0.01)).or(c.field_ut);
+        }
+        if matches!(self.mode, CalMode::Swing | CalMode::ThreeHeading) {
+            let hs: Vec<f64> = self
+                .cal
+                .references()
+                .iter()
+                .map(|r| r.known_heading_deg)
+                .collect();
+            if !hs.is_empty() {
+                let cov = crate::calib::quality::heading_coverage(&hs, gates.heading_sectors);
+                c.coverage_pct = Some(round_to(100.0 * cov.coverage_deg / 360.0, 0.1));
+                c.largest_gap_deg = Some(round_to(cov.largest_gap.gap_deg, 0.1));
+            }
+        }
+        c
+    }
+
+    /// The `stopped` report of a verdict.
+    fn stopped(&self, verdict: Result<&CalResult, &Refusal>) -> Cal {
+        let mut c = self.report("stopped");
+        match verdict {
+            Ok(r) => {
+                c.state = "accepted".into();
+                c.verdict = Some("accepted".into());
+                c.fit = Some(self.describe(r));
+                c.message = Some(format!(
+                    "accepted: commit to make it profile \"{}\" and apply it, or abort",
+                    self.profile
+                ));
+            }
+            Err(refusal) => {
+                c.verdict = Some("refused".into());
+                c.reasons = refusal.reasons.iter().map(|r| r.to_string()).collect();
+                c.fit = refusal
+                    .quality
+                    .as_ref()
+                    .map(|q| CalFit::from_quality(&self.mode.to_string(), q));
+                c.message = Some(
+                    "refused, nothing applied; the session goes on collecting: fix what the reasons say and stop again, or abort"
+                        .into(),
+                );
+            }
+        }
+        if let Some(f) = &c.fit {
+            c.coverage_pct = f.sphere_coverage_pct.or(f.coverage_pct);
+            c.largest_gap_deg = f.largest_gap_deg;
+            c.fit_error_pct = f.residual_pct;
+            c.field_ut = f.field_ut;
+        }
+        c
+    }
+
+    fn corrected_field_ut(&self, iron: &IronCalibration) -> Option<f64> {
+        let raw = self.cal.raw_points();
+        if raw.is_empty() {
+            return None;
+        }
+        let n = raw.len() as f64;
+        Some(
+            raw.iter()
+                .map(|h| {
+                    let m = iron.apply(*h);
+                    (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
+                })
+                .sum::<f64>()
+                / n,
+        )
+    }
+
+    fn swing_points(&self, r: &CalResult) -> Vec<SwingPoint> {
+        let residuals = match &r.fit {
+            Fitted::Deviation(d) => d.residual_deg.clone(),
+            _ => Vec::new(),
+        };
+        self.cal
+            .references()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| SwingPoint {
+                compass_deg: round_to(p.compass_heading_deg, 0.01),
+                known_deg: round_to(p.known_heading_deg, 0.01),
+                residual_deg: residuals.get(i).map(|v| round_to(*v, 0.01)),
+            })
+            .collect()
+    }
+
+    fn describe(&self, r: &CalResult) -> CalFit {
+        let field = r.iron.as_ref().and_then(|c| self.corrected_field_ut(c));
+        let mut f = CalFit::describe(&r.fit, &r.quality, r.iron.as_ref(), field);
+        f.swing = self.swing_points(r);
+        f
+    }
+
+    /// Sends a report to the starter's stream unless the starter asked for
+    /// it on the same connection (it gets the reply already).
+    fn notify(&mut self, cal: &Cal, requester: &mpsc::Sender<String>) {
+        if let Some(s) = &self.stream {
+            if s.same_channel(requester) {
+                return;
+            }
+            let line = Reply::Cal(Box::new(cal.clone())).to_line();
+            if let Err(mpsc::error::TrySendError::Closed(_)) = s.try_send(line) {
+                self.stream = None;
+            }
+        }
+    }
+}
+
+struct Inner {
+    store: CalibrationStore,
+    running: Running,
+    problem: Option<String>,
+    session: Option<Session>,
+    next_id: u64,
+}
+
+/// The calibration service shared by the socket connections.
+pub struct Service {
+    inner: Mutex<Inner>,
+    commands: std::sync::mpsc::Sender<CoreCommand>,
+    reports: Mutex<broadcast::Receiver<Arc<Published>>>,
+    stop: watch::Receiver<bool>,
+    settings: Settings,
+}
+
+impl std::fmt::Debug for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Service")
+            .field("settings", &self.settings)
+            .finish_non_exhaustive()
+    }
+}
+
+/// What a handled request gives back: the reply, and a session to feed.
+struct Handled {
+    reply: Cal,
+    feed: Option<(u64, broadcast::Receiver<Arc<Published>>)>,
+}
+
+/// Now as RFC 3339 UTC, whole seconds (the `created` of a profile).
+pub fn now_rfc3339() -> String {
+    let now = time::OffsetDateTime::now_utc();
+    let whole = time::OffsetDateTime::from_unix_timestamp(now.unix_timestamp()).unwrap_or(now);
+    whole
+        .format(&time::format_description::well_known::Rfc3339)
+        .unwrap_or_else(|_| "1970-01-01T00:00:00Z".into())
+}
+
+fn file_stamp() -> String {
+    let t = time::OffsetDateTime::now_utc();
+    format!(
+        "{:04}{:02}{:02}T{:02}{:02}{:02}Z",
+        t.year(),
+        u8::from(t.month()),
+        t.day(),
+        t.hour(),
+        t.minute(),
+        t.second()
+    )
+}
+
+/// Seconds since an RFC 3339 time.
+fn age_s(created: &str) -> Option<f64> {
+    let t = time::OffsetDateTime::parse(created, &time::format_description::well_known::Rfc3339)
+        .ok()?;
+    let age = time::OffsetDateTime::now_utc() - t;
+    Some(round_to(age.as_seconds_f64().max(0.0), 1.0))
+}
+
+fn mode_name(m: CalibrationMode) -> &'static str {
+    match m {
+        CalibrationMode::Level => "level",
+        CalibrationMode::ThreeD => "3d",
+        CalibrationMode::ThreeHeading => "three-heading",
+        CalibrationMode::Manual => "manual",
+    }
+}
+
+fn parse_mode(text: &str) -> Option<CalMode> {
+    match text {
+        "level" => Some(CalMode::Level),
+        "3d" => Some(CalMode::ThreeD),
+        "swing" => Some(CalMode::Swing),
+        "three-heading" | "three_heading" => Some(CalMode::ThreeHeading),
+        _ => None,
+    }
+}
+
+/// The profile's swing points kept in its notes (see [`swing_note`]).
+pub fn profile_info(name: &str, p: &Profile, active: bool) -> ProfileInfo {
+    ProfileInfo {
+        name: name.to_string(),
+        active,
+        mode: mode_name(p.mode).into(),
+        created: p.created.clone(),
+        age_s: age_s(&p.created),
+        offset_ut: p.offset_ut,
+        matrix: p.matrix,
+        field_ut: p.field_ut,
+        residual_ut: p.residual_ut,
+        points: p.points,
+        deviation_deg: p.coeffs_deg,
+        swing: parse_swing_note(&p.notes),
+    }
+}
+
+/// Marks the swing points in a profile's notes.
+pub const SWING_NOTE_PREFIX: &str = "swing points (compass deg -> known deg):";
+
+/// The swing's points as a line for a profile's notes, so that `compassctl
+/// deviation` can plot them later: `swing points (compass deg -> known
+/// deg): 0.00->1.20 45.00->46.10 ...`.
+pub fn swing_note(points: &[SwingPoint]) -> String {
+    let mut s = SWING_NOTE_PREFIX.to_string();
+    for p in points {
+        s.push_str(&format!(" {:.2}->{:.2}", p.compass_deg, p.known_deg));
+    }
+    s
+}
+
+/// The swing points of a profile's notes ([`swing_note`]); none when the
+/// notes have no such line.
+pub fn parse_swing_note(notes: &str) -> Vec<SwingPoint> {
+    let Some(line) = notes
+        .lines()
+        .find_map(|l| l.trim().strip_prefix(SWING_NOTE_PREFIX))
+    else {
+        return Vec::new();
+    };
+    line.split_whitespace()
+        .filter_map(|pair| {
+            let (c, k) = pair.split_once("->")?;
+            let (c, k) = (c.parse::<f64>().ok()?, k.parse::<f64>().ok()?);
+            (c.is_finite() && k.is_finite()).then_some(SwingPoint {
+                compass_deg: c,
+                known_deg: k,
+                residual_deg: None,
+            })
+        })
+        .collect()
+}
+
+fn check_keys(
+    args: &serde_json::Map<String, serde_json::Value>,
+    allowed: &[&str],
+) -> Result<(), String> {
+    for k in args.keys() {
+        if !allowed.contains(&k.as_str()) {
+            return Err(if allowed.is_empty() {
+                format!("unexpected field \"{k}\" (this action takes none)")
+            } else {
+                format!(
+                    "unexpected field \"{k}\" (this action takes {})",
+                    allowed.join(", ")
+                )
+            });
+        }
+    }
+    Ok(())
+}
+
+fn str_arg(
+    args: &serde_json::Map<String, serde_json::Value>,
+    key: &str,
+) -> Result<Option<String>, String> {
+    match args.get(key) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(serde_json::Value::String(s)) => Ok(Some(s.clone())),
+        Some(other) => Err(format!("\"{key}\" must be a string, got {other}")),
+    }
+}
+
+impl Service {
+    /// The service over the store opened at start.
+    pub fn new(
+        started: Started,
+        settings: Settings,
+        commands: std::sync::mpsc::Sender<CoreCommand>,
+        reports: broadcast::Receiver<Arc<Published>>,
+        stop: watch::Receiver<bool>,
+    ) -> Arc<Service> {
+        Arc::new(Service {
+            inner: Mutex::new(Inner {
+                store: started.store,
+                running: started.running,
+                problem: started.problem,
+                session: None,
+                next_id: 0,
+            }),
+            commands,
+            reports: Mutex::new(reports),
+            stop,
+            settings,
+        })
+    }
+
+    /// Whether the core runs with a hard/soft-iron calibration.
+    pub fn is_calibrated(&self) -> bool {
+        self.inner
+            .lock()
+            .map(|i| i.running.iron.is_some())
+            .unwrap_or(false)
+    }
+
+    /// The calibration part of `STATUS`.
+    pub fn status(&self) -> CalibrationStatus {
+        let Ok(inner) = self.inner.lock() else {
+            return CalibrationStatus::default();
+        };
+        let r = &inner.running;
+        CalibrationStatus {
+            source: r.source.into(),
+            profile: r.name.clone(),
+            mode: r
+                .profile
+                .as_ref()
+                .map(|p| mode_name(p.mode).to_string())
+                .or((r.source == "sim").then(|| "sim".to_string())),
+            created: r.profile.as_ref().map(|p| p.created.clone()),
+            age_s: r.profile.as_ref().and_then(|p| age_s(&p.created)),
+            deviation: r.deviation.is_some_and(|d| d.coeffs_deg != [0.0; 5]),
+            store: inner.store.path().display().to_string(),
+            problem: inner.problem.clone(),
+            session: inner.session.as_ref().map(|s| s.report("status")),
+        }
+    }
+
+    /// Handles `{"cmd":"calibrate","action":...}`: the reply is a `CAL`
+    /// report or an `ERROR`. Runs on the blocking pool (fits, file writes);
+    /// `start` also spawns the task that feeds the session.
+    pub async fn request(
+        self: &Arc<Self>,
+        action: &str,
+        args: &serde_json::Map<String, serde_json::Value>,
+        caller: Caller,
+        out: &mpsc::Sender<String>,
+    ) -> Reply {
+        let svc = self.clone();
+        let (act, args, out) = (action.to_string(), args.clone(), out.clone());
+        let handled =
+            tokio::task::spawn_blocking(move || svc.handle(&act, &args, caller, out)).await;
+        match handled {
+            Ok(Ok(h)) => {
+                if let Some((id, rx)) = h.feed {
+                    tokio::spawn(feed(self.clone(), id, rx, self.stop.clone()));
+                }
+                Reply::Cal(Box::new(h.reply))
+            }
+            Ok(Err(message)) => Reply::error(format!("calibrate {action}: {message}")),
+            Err(e) => Reply::error(format!("calibrate {action}: internal error: {e}")),
+        }
+    }
+
+    fn handle(
+        &self,
+        action: &str,
+        args: &serde_json::Map<String, serde_json::Value>,
+        caller: Caller,
+        out: mpsc::Sender<String>,
+    ) -> Result<Handled, String> {
+        let mut guard = self
+            .inner
+            .lock()
+            .map_err(|_| "calibration state unavailable (a previous request failed)".to_string())?;
+        let inner = &mut *guard;
+        let reply = match action {
+            "start" => return self.start(inner, args, caller, out),
+            "reference" => {
+                check_keys(args, &["heading_deg"])?;
+                let heading = match args.get("heading_deg") {
+                    Some(v) => v
+                        .as_f64()
+                        .ok_or_else(|| format!("\"heading_deg\" must be a number, got {v}"))?,
+                    None => {
+                        return Err(
+                            "\"heading_deg\" (the known magnetic heading now) is required".into(),
+                        )
+                    }
+                };
+                let s = session_for(inner, caller)?;
+                if s.accepted.is_some() {
+                    return Err(
+                        "the session is stopped with an accepted fit; commit or abort it".into(),
+                    );
+                }
+                let r = s.cal.add_reference(heading).map_err(|e| e.to_string())?;
+                let mut c = s.preview("reference", &self.settings.gates);
+                c.reference = Some(CalReference {
+                    known_deg: round_to(r.known_heading_deg, 0.01),
+                    compass_deg: round_to(r.compass_heading_deg, 0.01),
+                    deviation_deg: round_to(
+                        crate::core::Compass::heading_error(
+                            r.known_heading_deg,
+                            r.compass_heading_deg,
+                        ),
+                        0.01,
+                    ),
+                });
+                s.notify(&c, &out);
+                c
+            }
+            "status" => {
+                check_keys(args, &[])?;
+                match &inner.session {
+                    Some(s) if s.accepted.is_some() => {
+                        let mut c = s.report("status");
+                        if let Some(r) = &s.accepted {
+                            c.verdict = Some("accepted".into());
+                            c.fit = Some(s.describe(r));
+                        }
+                        c
+                    }
+                    Some(s) => s.preview("status", &self.settings.gates),
+                    None => Cal {
+                        event: "status".into(),
+                        state: "idle".into(),
+                        active: inner.running.name.clone(),
+                        message: Some("no calibration session".into()),
+                        ..Cal::default()
+                    },
+                }
+            }
+            "stop" => {
+                check_keys(args, &[])?;
+                let s = session_for(inner, caller)?;
+                let c = match &s.accepted {
+                    Some(r) => s.stopped(Ok(r)),
+                    None => match s.cal.finish() {
+                        Ok(r) => {
+                            let c = s.stopped(Ok(&r));
+                            s.accepted = Some(r);
+                            c
+                        }
+                        Err(refusal) => s.stopped(Err(&refusal)),
+                    },
+                };
+                s.notify(&c, &out);
+                c
+            }
+            "commit" => {
+                check_keys(args, &[])?;
+                self.commit(inner, caller, &out)?
+            }
+            "abort" => {
+                check_keys(args, &[])?;
+                let s = session_for(inner, caller)?;
+                let mut c = s.report("aborted");
+                c.state = "idle".into();
+                c.message = Some("session dropped; nothing applied".into());
+                s.notify(&c, &out);
+                inner.session = None;
+                c
+            }
+            "profiles" => {
+                check_keys(args, &[])?;
+                self.profiles(inner, "profiles")
+            }
+            "activate" => {
+                check_keys(args, &["profile"])?;
+                let name = str_arg(args, "profile")?.ok_or_else(|| {
+                    "\"profile\" (the profile to activate) is required".to_string()
+                })?;
+                if let Some(s) = &inner.session {
+                    return Err(format!(
+                        "a {} calibration session is running; commit or abort it first",
+                        s.mode
+                    ));
+                }
+                inner.store.activate(&name).map_err(|e| {
+                    format!("cannot activate, the running calibration is unchanged: {e}")
+                })?;
+                let p = inner
+                    .store
+                    .profiles()
+                    .get(&name)
+                    .cloned()
+                    .ok_or_else(|| format!("profile {name:?} vanished"))?;
+                self.apply(&p);
+                inner.running = Running::from_profile("profile", &name, &p);
+                tracing::info!(profile = %name, by = %caller.text(), "calibration profile activated");
+                let mut c = self.profiles(inner, "activated");
+                c.profile = Some(name);
+                c
+            }
+            other => {
+                return Err(format!(
+                    "unknown action \"{other}\"; known: {}",
+                    CALIBRATE_ACTIONS.join(", ")
+                ))
+            }
+        };
+        Ok(Handled { reply, feed: None })
+    }
+
+    fn start(
+        &self,
+        inner: &mut Inner,
+        args: &serde_json::Map<String, serde_json::Value>,
+        caller: Caller,
+        out: mpsc::Sender<String>,
+    ) -> Result<Handled, String> {
+        check_keys(args, &["mode", "profile"])?;
+        let mode_text = str_arg(args, "mode")?
+            .ok_or("\"mode\" is required: level, 3d, swing or three-heading")?;
+        let mode = parse_mode(&mode_text).ok_or_else(|| {
+            format!("unknown mode \"{mode_text}\"; known: level, 3d, swing, three-heading")
+        })?;
+        let profile = str_arg(args, "profile")?.unwrap_or_else(|| "default".into());
+        check_profile_name(&profile).map_err(|e| e.to_string())?;
+        if let Some(s) = &inner.session {
+            return Err(format!(
+                "a {} calibration session for profile \"{}\" is already running, started by {} {:.0} s ago; stop or abort it first",
+                s.mode,
+                s.profile,
+                s.owner.text(),
+                s.started.elapsed().as_secs_f64()
+            ));
+        }
+        let expected = self.settings.expected;
+        let mut cal = CalSession::new(
+            mode,
+            self.settings.gates.clone(),
+            expected.map(|e| e.total_ut),
+        );
+        if let Some(e) = expected {
+            cal = cal.with_expected_dip_deg(e.dip_deg);
+        }
+        let record = if self.settings.record_raw {
+            match Recorder::start(&self.settings.state_dir, mode, &file_stamp()) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    tracing::warn!("calibration session not recorded: {e}");
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        inner.next_id += 1;
+        let id = inner.next_id;
+        let rx = self
+            .reports
+            .lock()
+            .map_err(|_| "report stream unavailable".to_string())?
+            .resubscribe();
+        let session = Session {
+            id,
+            cal,
+            mode,
+            profile,
+            owner: caller,
+            started: Instant::now(),
+            stream: Some(out),
+            accepted: None,
+            lost: 0,
+            rejected: 0,
+            field_sum_ut: 0.0,
+            field_n: 0,
+            record,
+        };
+        let mut reply = session.report("started");
+        reply.message = Some(match mode {
+            CalMode::Level => "turn a full circle, slowly and steadily; stop when ready".into(),
+            CalMode::ThreeD => "turn through as many orientations as you can; stop when ready".into(),
+            CalMode::Swing => "steady on each known heading and enter it with reference; 8 or more around the circle".into(),
+            CalMode::ThreeHeading => "steady on three known headings at least 90 degrees apart and enter each with reference".into(),
+        });
+        tracing::info!(mode = %mode, profile = %session.profile, by = %caller.text(), "calibration session started");
+        inner.session = Some(session);
+        Ok(Handled {
+            reply,
+            feed: Some((id, rx)),
+        })
+    }
+
+    /// Persists the accepted fit as the session's profile, makes it active,
+    /// then applies it. A failed save changes nothing.
+    fn commit(
+        &self,
+        inner: &mut Inner,
+        caller: Caller,
+        out: &mpsc::Sender<String>,
+    ) -> Result<Cal, String> {
+        let Some(s) = inner.session.as_ref() else {
+            return Err(
+                "no calibration session to commit (calibrate start, then stop with an accepted fit)"
+                    .into(),
+            );
+        };
+        let Some(result) = s.accepted.as_ref() else {
+            return Err("the session has no accepted fit yet: stop it first".into());
+        };
+        let profile = build_profile(s, result, &inner.running)?;
+        let name = s.profile.clone();
+        let mut next = inner.store.file().clone();
+        next.profiles.insert(name.clone(), profile.clone());
+        next.active = Some(name.clone());
+        inner.store.save(&next).map_err(|e| {
+            format!("cannot save the calibration; the running calibration is unchanged: {e}")
+        })?;
+        self.apply(&profile);
+        inner.running = Running::from_profile("profile", &name, &profile);
+        let mut session = inner.session.take();
+        let mut c = match &session {
+            Some(s) => {
+                let mut c = s.report("committed");
+                if let Some(r) = &s.accepted {
+                    c.fit = Some(s.describe(r));
+                }
+                c
+            }
+            None => Cal::default(),
+        };
+        c.event = "committed".into();
+        c.state = "idle".into();
+        c.profile = Some(name.clone());
+        c.active = Some(name.clone());
+        c.message = Some(format!(
+            "profile \"{name}\" saved to {} and applied",
+            inner.store.path().display()
+        ));
+        if let Some(s) = session.as_mut() {
+            s.notify(&c, out);
+        }
+        tracing::info!(profile = %name, by = %caller.text(), "calibration committed");
+        Ok(c)
+    }
+
+    /// Sends a profile's correction and deviation to the core.
+    fn apply(&self, p: &Profile) {
+        let sent = self
+            .commands
+            .send(CoreCommand::SetIron(Some(p.iron_correction())))
+            .and_then(|()| {
+                self.commands
+                    .send(CoreCommand::SetDeviation(p.deviation().unwrap_or_default()))
+            })
+            .and_then(|()| match self.settings.expected {
+                Some(_) => Ok(()),
+                None => self
+                    .commands
+                    .send(CoreCommand::SetExpectedField(p.expected_field())),
+            });
+        if sent.is_err() {
+            tracing::warn!("calibration saved, but the sensor loop has stopped");
+        }
+    }
+
+    fn profiles(&self, inner: &Inner, event: &str) -> Cal {
+        let active = inner.store.active_name().map(str::to_string);
+        let list = inner
+            .store
+            .profiles()
+            .iter()
+            .map(|(n, p)| profile_info(n, p, active.as_deref() == Some(n)))
+            .collect();
+        Cal {
+            event: event.into(),
+            state: inner
+                .session
+                .as_ref()
+                .map(|s| s.state())
+                .unwrap_or("idle")
+                .into(),
+            profiles: Some(list),
+            active,
+            running: inner.running.profile.as_ref().map(|p| {
+                let name = inner.running.name.as_deref().unwrap_or("");
+                profile_info(name, p, inner.store.active_name() == Some(name))
+            }),
+            message: inner.problem.clone(),
+            ..Cal::default()
+        }
+    }
+
+    /// Feeds one report to session `id`; false when that session is gone.
+    fn add_report(&self, id: u64, p: &Published) -> bool {
+        let Ok(mut inner) = self.inner.lock() else {
+            return false;
+        };
+        let Some(s) = inner.session.as_mut().filter(|s| s.id == id) else {
+            return false;
+        };
+        if s.accepted.is_some() {
+            return true;
+        }
+        let a = &p.att;
+        let tilt_unknown = a.flags.tilt_stale || a.flags.tilt_out_of_range;
+        let (pitch, roll) = if s.mode == CalMode::ThreeD && tilt_unknown {
+            (f64::NAN, f64::NAN)
+        } else {
+            (a.pitch_deg, a.roll_deg)
+        };
+        if s.cal
+            .add_sample(a.raw_body_ut, pitch, roll, a.compass_heading_deg, a.t_s)
+            .is_err()
+        {
+            s.rejected += 1;
+        }
+        if a.field_ut.is_finite() {
+            s.field_sum_ut += a.field_ut;
+            s.field_n += 1;
+        }
+        if let Some(r) = s.record.as_mut() {
+            r.push(a);
+        }
+        true
+    }
+
+    fn add_lost(&self, id: u64, k: u64) -> bool {
+        let Ok(mut inner) = self.inner.lock() else {
+            return false;
+        };
+        match inner.session.as_mut().filter(|s| s.id == id) {
+            Some(s) => {
+                s.lost += k;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Sends a progress report to the starter; false when session `id` is
+    /// gone.
+    fn tick(&self, id: u64) -> bool {
+        let Ok(mut inner) = self.inner.lock() else {
+            return false;
+        };
+        let Some(s) = inner.session.as_mut().filter(|s| s.id == id) else {
+            return false;
+        };
+        if s.accepted.is_some() {
+            return true;
+        }
+        let Some(stream) = s.stream.clone() else {
+            return true;
+        };
+        let c = s.preview("progress", &self.settings.gates);
+        match stream.try_send(Reply::Cal(Box::new(c)).to_line()) {
+            Ok(()) | Err(mpsc::error::TrySendError::Full(_)) => {}
+            Err(mpsc::error::TrySendError::Closed(_)) => s.stream = None,
+        }
+        true
+    }
+}
+
+/// The session that `caller` may drive: its own, or any for an admin.
+fn session_for(inner: &mut Inner, caller: Caller) -> Result<&mut Session, String> {
+    let Some(s) = inner.session.as_mut() else {
+        return Err("no calibration session (calibrate start --mode ...)".into());
+    };
+    let own = caller.uid.is_some() && caller.uid == s.owner.uid;
+    if !(own || caller.admin) {
+        return Err(format!(
+            "permission denied: the session was started by {}; only that user, root or the admin group may drive it",
+            s.owner.text()
+        ));
+    }
+    Ok(s)
+}
+
+/// The profile a commit stores. Iron modes make a new profile (without a
+/// deviation curve: one measured through the old correction no longer
+/// applies); a swing adds its curve to the calibration running now.
+fn build_profile(s: &Session, r: &CalResult, running: &Running) -> Result<Profile, String> {
+    let created = now_rfc3339();
+    let q = &r.quality;
+    if let Some(iron) = r.iron {
+        let residual_ut = match &r.fit {
+            Fitted::Level(f) => f.rms_residual_ut,
+            Fitted::Sphere(f) => f.rms_residual_ut,
+            Fitted::Ellipsoid(f) => f.rms_residual_ut,
+            Fitted::ThreeHeading(f) => f.rms_residual_ut,
+            Fitted::Deviation(_) => 0.0,
+        };
+        let field_ut = s
+            .corrected_field_ut(&iron)
+            .ok_or("the session has no samples")?;
+        let mode = match s.mode {
+            CalMode::Level => CalibrationMode::Level,
+            CalMode::ThreeD => CalibrationMode::ThreeD,
+            _ => CalibrationMode::ThreeHeading,
+        };
+        return Ok(Profile {
+            mode,
+            created,
+            offset_ut: iron.offset_ut,
+            matrix: iron.matrix,
+            residual_ut: if residual_ut.is_finite() {
+                residual_ut.max(0.0)
+            } else {
+                0.0
+            },
+            field_ut,
+            dip_deg: q.dip_mean_deg.filter(|d| d.is_finite() && d.abs() <= 90.0),
+            points: u32::try_from(q.points).unwrap_or(u32::MAX),
+            coeffs_deg: None,
+            notes: format!(
+                "{} calibration by compassd: {} points, residual {:.2} %",
+                s.mode,
+                q.points,
+                q.rms_residual_pct.unwrap_or(f64::NAN)
+            ),
+        });
+    }
+    let Some(d) = r.deviation else {
+        return Err("the fit has neither an iron calibration nor a deviation curve".into());
+    };
+    let mut p = match (&running.profile, running.iron) {
+        (Some(p), _) => p.clone(),
+        (None, iron) => {
+            let iron = iron.unwrap_or_else(IronCorrection::identity);
+            let field_ut = if s.field_n > 0 {
+                s.field_sum_ut / s.field_n as f64
+            } else {
+                50.0
+            };
+            let m = iron.matrix;
+            Profile {
+                mode: CalibrationMode::Manual,
+                created: created.clone(),
+                offset_ut: [iron.offset_ut.x, iron.offset_ut.y, iron.offset_ut.z],
+                matrix: [
+                    [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+                    [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+                    [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+                ],
+                residual_ut: iron.residual_ut,
+                field_ut,
+                dip_deg: None,
+                points: 0,
+                coeffs_deg: None,
+                notes: String::new(),
+            }
+        }
+    };
+    p.created = created;
+    p.coeffs_deg = Some([d.a_deg, d.b_deg, d.c_deg, d.d_deg, d.e_deg]);
+    p.notes = swing_note(&s.swing_points(r));
+    Ok(p)
+}
+
+/// Feeds session `id` from the report broadcast and sends its progress
+/// about once a second, until the session ends or the daemon stops.
+async fn feed(
+    svc: Arc<Service>,
+    id: u64,
+    mut rx: broadcast::Receiver<Arc<Published>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut tick = tokio::time::interval(PROGRESS_PERIOD);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // The first tick is immediate; progress starts a period after `start`.
+    tick.tick().await;
+    loop {
+        tokio::select! {
+            _ = stopped(&mut stop) => return,
+            m = rx.recv() => {
+                let alive = match m {
+                    Ok(p) => svc.add_report(id, &p),
+                    Err(broadcast::error::RecvError::Lagged(k)) => svc.add_lost(id, k),
+                    Err(broadcast::error::RecvError::Closed) => false,
+                };
+                if !alive {
+                    return;
+                }
+            }
+            _ = tick.tick() => {
+                let s = svc.clone();
+                let alive = tokio::task::spawn_blocking(move || s.tick(id)).await.unwrap_or(false);
+                if !alive {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gate_overrides_widen_integers_and_refuse_unknown_names() {
+        let mut t = toml::Table::new();
+        t.insert("max_turn_rate_deg_s".into(), toml::Value::Integer(45));
+        t.insert("min_points_level".into(), toml::Value::Integer(50));
+        t.insert(
+            "field_range_ut".into(),
+            toml::Value::Array(vec![toml::Value::Integer(20), toml::Value::Integer(80)]),
+        );
+        let cfg = CalibrationConfig {
+            gates: Some(t),
+            ..CalibrationConfig::default()
+        };
+        let g = gates(&cfg).unwrap();
+        assert_eq!(g.max_turn_rate_deg_s, 45.0);
+        assert_eq!(g.min_points_level, 50);
+        assert_eq!(g.field_range_ut, [20.0, 80.0]);
+        assert_eq!(g.max_heading_gap_deg, Gates::default().max_heading_gap_deg);
+
+        let mut t = toml::Table::new();
+        t.insert("max_turn_rate".into(), toml::Value::Float(1.0));
+        let p = gates(&CalibrationConfig {
+            gates: Some(t),
+            ..CalibrationConfig::default()
+        })
+        .unwrap_err();
+        assert_eq!(p.key, "calibration.gates.max_turn_rate");
+        assert!(
+            p.message.starts_with("unknown gate; known: "),
+            "{}",
+            p.message
+        );
+        assert!(p.message.contains("max_turn_rate_deg_s"));
+
+        let mut t = toml::Table::new();
+        t.insert(
+            "field_range_ut".into(),
+            toml::Value::Array(vec![toml::Value::Float(80.0), toml::Value::Float(20.0)]),
+        );
+        let p = gates(&CalibrationConfig {
+            gates: Some(t),
+            ..CalibrationConfig::default()
+        })
+        .unwrap_err();
+        assert_eq!(p.key, "calibration.gates.field_range_ut");
+        assert_eq!(p.message, "range [80, 20] is empty");
+    }
+
+    #[test]
+    fn bad_profile_name_is_a_problem_naming_the_key() {
+        let cfg = CalibrationConfig {
+            profile: Some("motor on".into()),
+            ..CalibrationConfig::default()
+        };
+        let p = validate(&cfg);
+        assert_eq!(p.len(), 1);
+        assert_eq!(p[0].key, "calibration.profile");
+        assert!(p[0].message.contains("only letters"), "{}", p[0].message);
+        assert!(validate(&CalibrationConfig::default()).is_empty());
+    }
+
+    #[test]
+    fn swing_notes_round_trip() {
+        let pts = [
+            SwingPoint {
+                compass_deg: 0.0,
+                known_deg: 1.25,
+                residual_deg: Some(0.1),
+            },
+            SwingPoint {
+                compass_deg: 181.5,
+                known_deg: 179.0,
+                residual_deg: None,
+            },
+        ];
+        let note = swing_note(&pts);
+        assert_eq!(
+            note,
+            "swing points (compass deg -> known deg): 0.00->1.25 181.50->179.00"
+        );
+        let back = parse_swing_note(&format!("some text\n{note}\n"));
+        assert_eq!(back.len(), 2);
+        assert_eq!((back[1].compass_deg, back[1].known_deg), (181.5, 179.0));
+        assert!(parse_swing_note("level calibration by compassd").is_empty());
+    }
+
+    #[test]
+    fn modes_parse_by_their_protocol_names() {
+        for (t, m) in [
+            ("level", CalMode::Level),
+            ("3d", CalMode::ThreeD),
+            ("swing", CalMode::Swing),
+            ("three-heading", CalMode::ThreeHeading),
+        ] {
+            assert_eq!(parse_mode(t), Some(m));
+            assert_eq!(m.to_string(), t);
+        }
+        assert_eq!(parse_mode("2d"), None);
+    }
+
+    #[test]
+    fn ages_come_from_rfc3339_times() {
+        let a = age_s("2000-01-01T00:00:00Z").unwrap();
+        assert!(a > 25.0 * 365.0 * 86400.0, "{a}");
+        assert_eq!(age_s("yesterday"), None);
+        let now = now_rfc3339();
+        assert!(age_s(&now).unwrap() < 5.0, "{now}");
+        assert!(now.ends_with('Z') && !now.contains('.'), "{now}");
+    }
+}

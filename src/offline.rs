@@ -1,0 +1,379 @@
+//! Offline calibration behind `compassctl fit`, `compassctl deviation` and
+//! `compassctl replay --calibration`: fitting a recording with the same fits
+//! and gates as a live session, turning an accepted fit into a calibration
+//! file the daemon reads (`calibration.file`), reading a calibration file of
+//! either format, and the horizontal-plane points of the raw/corrected plot.
+//!
+//! Must never: produce a calibration file from a fit a gate refused. Only
+//! [`load_calibration_any`] touches the file system (it reads one file);
+//! everything else works on values.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+
+use crate::calib::{
+    evaluate, fit_ellipsoid_with, fit_level, fit_sphere_with, level_points, Fitted, Gates,
+    IronCalibration, LevelModel, OutlierOptions, Quality, Verdict,
+};
+use crate::core::tilt::from_accel;
+use crate::core::{DeviationCurve, IronCorrection, Mounting};
+use crate::recording::Recording;
+use crate::store::{CalibrationFile, CalibrationMode, Profile};
+
+/// Which fit `compassctl fit --mode` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitMode {
+    /// Tilt-aware level ellipse: horizontal hard and soft iron.
+    Level,
+    /// Ellipsoid: 3-D hard iron and symmetric soft iron.
+    ThreeD,
+    /// Sphere: 3-D hard iron only.
+    Sphere,
+}
+
+impl std::str::FromStr for FitMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "level" => Ok(FitMode::Level),
+            "3d" => Ok(FitMode::ThreeD),
+            "sphere" => Ok(FitMode::Sphere),
+            other => Err(format!(
+                "unknown fit mode \"{other}\"; known: level, 3d, sphere"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for FitMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            FitMode::Level => "level",
+            FitMode::ThreeD => "3d",
+            FitMode::Sphere => "sphere",
+        })
+    }
+}
+
+/// A recording in the body frame, ready to fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitInput {
+    /// Raw field per row, body frame (forward-right-down), microtesla when
+    /// the recording named its unit.
+    pub raw_body_ut: Vec<[f64; 3]>,
+    /// (pitch, roll) per row, degrees, when the recording has tilt.
+    pub tilt: Option<Vec<(f64, f64)>>,
+}
+
+/// Why a recording could not be fitted at all.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OfflineError {
+    #[error("{file}: {message}")]
+    Input { file: String, message: String },
+    #[error("{0}")]
+    Fit(#[from] crate::calib::FitError),
+}
+
+/// The rows of a recording in the body frame: the field through
+/// `mag_mounting`; tilt from `ax,ay,az` (through `accel_mounting`) or from
+/// `pitch,roll`, when every row has it.
+pub fn input_from_recording(
+    name: &str,
+    rec: &Recording,
+    mag_mounting: &Mounting,
+    accel_mounting: &Mounting,
+) -> Result<FitInput, OfflineError> {
+    let raw_body_ut = rec
+        .rows
+        .iter()
+        .map(|r| {
+            let b = mag_mounting.to_body(&Vector3::from(r.mag));
+            [b.x, b.y, b.z]
+        })
+        .collect();
+    let tilt = if !rec.rows.is_empty() && rec.rows.iter().all(|r| r.accel.is_some()) {
+        let mut t = Vec::with_capacity(rec.rows.len());
+        for (i, r) in rec.rows.iter().enumerate() {
+            let a = r.accel.unwrap_or([0.0; 3]);
+            let f = accel_mounting.to_body(&Vector3::from(a));
+            let tilt = from_accel(&f).map_err(|e| OfflineError::Input {
+                file: name.to_string(),
+                message: format!("row {}: accelerometer gives no tilt: {e}", i + 1),
+            })?;
+            t.push((tilt.pitch_deg(), tilt.roll_deg()));
+        }
+        Some(t)
+    } else if !rec.rows.is_empty() && rec.rows.iter().all(|r| r.pitch_roll_deg.is_some()) {
+        Some(
+            rec.rows
+                .iter()
+                .map(|r| r.pitch_roll_deg.unwrap_or((0.0, 0.0)))
+                .collect(),
+        )
+    } else {
+        None
+    };
+    Ok(FitInput { raw_body_ut, tilt })
+}
+
+/// A fit of a recording and its verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OfflineFit {
+    pub mode: FitMode,
+    pub fitted: Fitted,
+    pub quality: Quality,
+    pub verdict: Verdict,
+    /// The calibration that would be applied (3-D fits scaled to the
+    /// expected field when it is given and the fit is accepted).
+    pub applied: IronCalibration,
+    /// RMS residual of the applied calibration, microtesla.
+    pub residual_ut: f64,
+    /// Mean field strength after the applied correction.
+    pub corrected_field_ut: f64,
+}
+
+/// Fits `input` in `mode` and judges it by `gates`. `expected_ut` is the
+/// expected total field (3-D fits: compared by the gates, and an accepted
+/// fit is scaled to it; level fits compare the horizontal field and are not
+/// given one).
+pub fn fit(
+    input: &FitInput,
+    mode: FitMode,
+    gates: &Gates,
+    expected_ut: Option<f64>,
+) -> Result<OfflineFit, OfflineError> {
+    let raw = &input.raw_body_ut;
+    let tilt = input.tilt.as_deref();
+    let sectors = gates.heading_sectors;
+    let expected = expected_ut.filter(|e| e.is_finite() && *e > 0.0);
+    let outliers = OutlierOptions::default();
+    let (mut fitted, quality) = match mode {
+        FitMode::Level => {
+            let f = fit_level(raw, tilt, LevelModel::SoftIron)?;
+            let q = crate::calib::quality::assess_level(&f, raw, tilt, None, sectors);
+            (Fitted::Level(f), q)
+        }
+        FitMode::ThreeD => {
+            let f = fit_ellipsoid_with(raw, &outliers)?;
+            let q = crate::calib::quality::assess_ellipsoid(&f, raw, tilt, expected, sectors);
+            (Fitted::Ellipsoid(f), q)
+        }
+        FitMode::Sphere => {
+            let f = fit_sphere_with(raw, &outliers)?;
+            let q = crate::calib::quality::assess_sphere(&f, raw, tilt, expected, sectors);
+            (Fitted::Sphere(f), q)
+        }
+    };
+    let verdict = evaluate(&fitted, &quality, gates);
+    if let (true, Some(e)) = (verdict.is_accepted(), expected) {
+        match &mut fitted {
+            Fitted::Ellipsoid(f) => f.scale_to(e)?,
+            Fitted::Sphere(f) => f.scale_to(e)?,
+            _ => {}
+        }
+    }
+    let residual_ut = match &fitted {
+        Fitted::Level(f) => f.rms_residual_ut,
+        Fitted::Ellipsoid(f) => f.rms_residual_ut,
+        Fitted::Sphere(f) => f.rms_residual_ut,
+        Fitted::ThreeHeading(f) => f.rms_residual_ut,
+        Fitted::Deviation(_) => 0.0,
+    };
+    let applied = fitted.calibration().unwrap_or(IronCalibration::IDENTITY);
+    let corrected_field_ut = if raw.is_empty() {
+        0.0
+    } else {
+        raw.iter()
+            .map(|h| {
+                let m = applied.apply(*h);
+                (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
+            })
+            .sum::<f64>()
+            / raw.len() as f64
+    };
+    Ok(OfflineFit {
+        mode,
+        fitted,
+        quality,
+        verdict,
+        applied,
+        residual_ut,
+        corrected_field_ut,
+    })
+}
+
+/// The calibration profile of an accepted fit; `None` for a refused one.
+/// `created` is an RFC 3339 time, `source` what was fitted (for the notes).
+pub fn profile(fit: &OfflineFit, created: &str, source: &str) -> Option<Profile> {
+    if !fit.verdict.is_accepted() {
+        return None;
+    }
+    let mode = match fit.mode {
+        FitMode::Level => CalibrationMode::Level,
+        FitMode::ThreeD | FitMode::Sphere => CalibrationMode::ThreeD,
+    };
+    Some(Profile {
+        mode,
+        created: created.to_string(),
+        offset_ut: fit.applied.offset_ut,
+        matrix: fit.applied.matrix,
+        residual_ut: if fit.residual_ut.is_finite() {
+            fit.residual_ut.max(0.0)
+        } else {
+            0.0
+        },
+        field_ut: fit.corrected_field_ut,
+        dip_deg: fit
+            .quality
+            .dip_mean_deg
+            .filter(|d| d.is_finite() && d.abs() <= 90.0),
+        points: u32::try_from(fit.quality.points).unwrap_or(u32::MAX),
+        coeffs_deg: None,
+        notes: format!(
+            "{} fit of {source} by compassctl: residual {:.2} %",
+            fit.mode,
+            fit.quality.rms_residual_pct.unwrap_or(f64::NAN)
+        ),
+    })
+}
+
+/// The horizontal field of each row: tilt-compensated when the input has
+/// tilt (level frame), else the body x and y; corrected by `cal` when given.
+pub fn horizontal_points(input: &FitInput, cal: Option<&IronCalibration>) -> Vec<[f64; 2]> {
+    let cal = cal.copied().unwrap_or(IronCalibration::IDENTITY);
+    match &input.tilt {
+        Some(t) => level_points(&input.raw_body_ut, t, &cal)
+            .map(|v| v.iter().map(|p| [p[0], p[1]]).collect())
+            .unwrap_or_default(),
+        None => input
+            .raw_body_ut
+            .iter()
+            .map(|h| {
+                let m = cal.apply(*h);
+                [m[0], m[1]]
+            })
+            .collect(),
+    }
+}
+
+/// A calibration read for the offline tools.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedCalibration {
+    pub iron: IronCorrection,
+    pub deviation: Option<DeviationCurve>,
+    /// The profile and its name, for a file in the store's format.
+    pub profile: Option<(String, Profile)>,
+}
+
+/// Reads a calibration file: the store's versioned format (what `compassctl
+/// fit --output` and the daemon write: the active profile, or the only one)
+/// when it has a `format` key, else the plain `offset_ut` + `matrix` file
+/// (TOML or JSON) of [`crate::recording::load_calibration`].
+pub fn load_calibration_any(path: &Path) -> Result<LoadedCalibration, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        format!(
+            "{}: cannot read: {}",
+            path.display(),
+            crate::daemon::config::io_message(&e)
+        )
+    })?;
+    let is_store = toml::from_str::<toml::Table>(&text)
+        .map(|t| t.contains_key("format"))
+        .unwrap_or(false);
+    if is_store {
+        let file = CalibrationFile::parse(&text, path).map_err(|e| e.to_string())?;
+        let Some((name, p)) = file.chosen_profile() else {
+            return Err(format!(
+                "{}: {} profiles and none is active; set active = \"NAME\"",
+                path.display(),
+                file.profiles.len()
+            ));
+        };
+        return Ok(LoadedCalibration {
+            iron: p.iron_correction(),
+            deviation: p.deviation(),
+            profile: Some((name.to_string(), p.clone())),
+        });
+    }
+    let iron = crate::recording::parse_calibration(&path.display().to_string(), &text)
+        .map_err(|e| e.to_string())?;
+    Ok(LoadedCalibration {
+        iron,
+        deviation: None,
+        profile: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::{Recording, Row};
+
+    fn ring(hard: [f64; 3], h_ut: f64, z_ut: f64, n: usize) -> Recording {
+        let rows = (0..n)
+            .map(|i| {
+                let a = (i as f64 * 360.0 / n as f64).to_radians();
+                Row {
+                    t_s: i as f64 * 0.1,
+                    mag: [
+                        hard[0] + h_ut * a.cos(),
+                        hard[1] - h_ut * a.sin(),
+                        hard[2] + z_ut,
+                    ],
+                    accel: None,
+                    pitch_roll_deg: Some((0.0, 0.0)),
+                    heading_ref_deg: None,
+                }
+            })
+            .collect();
+        Recording {
+            rows,
+            mag_unit: Some("ut".into()),
+            ignored_columns: vec![],
+        }
+    }
+
+    #[test]
+    fn level_fit_of_an_offset_circle_recovers_the_offset() {
+        let rec = ring([12.0, -8.0, 5.0], 20.0, 45.0, 72);
+        let m = Mounting::identity();
+        let input = input_from_recording("ring", &rec, &m, &m).unwrap();
+        assert_eq!(input.tilt.as_ref().map(|t| t.len()), Some(72));
+        let f = fit(&input, FitMode::Level, &Gates::default(), None).unwrap();
+        assert!(f.verdict.is_accepted(), "{:?}", f.verdict);
+        assert!((f.applied.offset_ut[0] - 12.0).abs() < 1e-6);
+        assert!((f.applied.offset_ut[1] + 8.0).abs() < 1e-6);
+        let p = profile(&f, "2026-06-01T00:00:00Z", "ring").unwrap();
+        assert_eq!(p.mode, CalibrationMode::Level);
+        assert_eq!(p.points, 72);
+        let h = horizontal_points(&input, Some(&f.applied));
+        assert!(h.iter().all(|p| (p[0].hypot(p[1]) - 20.0).abs() < 1e-6));
+    }
+
+    #[test]
+    fn a_refused_fit_makes_no_profile() {
+        // A quarter circle: too little coverage.
+        let mut rec = ring([1.0, 2.0, 0.0], 20.0, 40.0, 72);
+        rec.rows.truncate(18);
+        let m = Mounting::identity();
+        let input = input_from_recording("arc", &rec, &m, &m).unwrap();
+        let f = fit(&input, FitMode::Level, &Gates::default(), None).unwrap();
+        let Verdict::Refused(reasons) = &f.verdict else {
+            panic!("accepted a quarter circle");
+        };
+        assert!(reasons
+            .iter()
+            .any(|r| r.to_string().starts_with("too few points: 18 < 30")));
+        assert!(profile(&f, "2026-06-01T00:00:00Z", "arc").is_none());
+    }
+
+    #[test]
+    fn mounting_is_applied_before_fitting() {
+        // Sensor z up: body z = -sensor z.
+        let rec = ring([0.0, 0.0, 10.0], 20.0, 0.0, 8);
+        let up = Mounting::from_name("x-forward,z-up").unwrap();
+        let input = input_from_recording("r", &rec, &up, &up).unwrap();
+        assert!((input.raw_body_ut[0][2] + 10.0).abs() < 1e-12);
+    }
+}
