@@ -822,6 +822,38 @@ mod tests {
     }
 
     #[test]
+    fn only_commit_and_activate_need_an_administrator() {
+        for action in CALIBRATE_ACTIONS {
+            let line = format!(r#"{{"cmd":"calibrate","action":"{action}"}}"#);
+            let req = Request::parse(&line).unwrap();
+            let admin = *action == "commit" || *action == "activate";
+            assert_eq!(req.is_state_changing(), admin, "{action}");
+        }
+    }
+
+    #[test]
+    fn cal_reports_carry_only_the_fields_that_apply() {
+        let c = Reply::Cal(Box::new(Cal {
+            event: "progress".into(),
+            state: "collecting".into(),
+            mode: Some("level".into()),
+            points: Some(12),
+            coverage_pct: Some(33.3),
+            ready: Some(false),
+            reasons: vec!["too few points: 12 < 30".into()],
+            ..Cal::default()
+        }));
+        let line = c.to_line();
+        assert_eq!(
+            line,
+            "{\"class\":\"CAL\",\"event\":\"progress\",\"state\":\"collecting\",\"mode\":\"level\",\
+             \"points\":12,\"coverage_pct\":33.3,\"ready\":false,\"reasons\":[\"too few points: 12 < 30\"]}\n"
+        );
+        let back: Reply = serde_json::from_str(line.trim_end()).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
     fn replies_round_trip() {
         let r = Reply::Version(Version::current());
         let line = r.to_line();

@@ -592,6 +592,9 @@ fn a_corrupt_calibration_file_is_moved_aside_and_the_daemon_runs_uncalibrated() 
     std::fs::write(state.join("calibration.toml"), garbage).unwrap();
     // config/sim.toml starts calibrated; a corrupt store overrides that.
     let d = sb.start(&[]);
+    // A report means the store was opened (the socket may come first).
+    let a = d.client().request(json!({"cmd": "poll"}));
+    assert!(flags(&a).contains(&"uncalibrated".to_string()), "{a}");
     let moved = state.join("calibration.toml.corrupt-1");
     assert_eq!(std::fs::read_to_string(&moved).unwrap(), garbage);
     assert!(!state.join("calibration.toml").exists());
@@ -601,8 +604,6 @@ fn a_corrupt_calibration_file_is_moved_aside_and_the_daemon_runs_uncalibrated() 
             .any(|l| l.contains("ERROR") && l.contains(&moved.display().to_string())),
         "{log}"
     );
-    let a = d.client().request(json!({"cmd": "poll"}));
-    assert!(flags(&a).contains(&"uncalibrated".to_string()), "{a}");
     let st = d.client().request(json!({"cmd": "status"}));
     assert_eq!(st["calibrated"], false, "{st}");
     let c = &st["calibration"];
@@ -632,4 +633,22 @@ fn a_corrupt_calibration_file_is_moved_aside_and_the_daemon_runs_uncalibrated() 
         out.stdout
     );
     assert!(out.stdout.contains("  problem: "), "{}", out.stdout);
+}
+
+#[test]
+fn an_unusable_state_dir_is_one_clear_line_naming_it() {
+    let sb = Sandbox::new();
+    let file = sb.dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let dir = file.join("state");
+    let o = sb.run(&["--set", &format!("daemon.state_dir={}", dir.display())]);
+    assert_eq!(o.code(), Some(1), "{o:?}");
+    assert_eq!(
+        o.err_lines(),
+        vec![format!(
+            "compassd: daemon.state_dir {}: cannot create: Not a directory",
+            dir.display()
+        )]
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
 }

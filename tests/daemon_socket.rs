@@ -244,7 +244,7 @@ fn state_changing_commands_need_root_or_the_admin_group() {
     let d = sb.start(&["socket.admin_group=4242", "socket.mode=\"0666\""]);
     let denied =
         "permission denied: this command changes state and needs root or a member of group 4242";
-    let not_here = "calibrate commit: calibration is not available in this build";
+    let not_here = "calibrate commit: no calibration session to commit (calibrate start, then stop with an accepted fit)";
     let mine = d
         .client()
         .request(json!({"cmd": "calibrate", "action": "commit"}));

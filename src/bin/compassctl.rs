@@ -513,27 +513,29 @@ fn calibration_status_text(s: &Status) -> Vec<String> {
     let c = &s.calibration;
     let mut out = Vec::new();
     let what = match c.source.as_str() {
-        "profile" | "file" => format!(
-            "{} \"{}\"{}{}{}",
-            if c.source == "file" {
-                "file profile"
-            } else {
-                "profile"
-            },
-            c.profile.as_deref().unwrap_or(""),
-            c.mode
-                .as_ref()
-                .map(|m| format!(" ({m})"))
-                .unwrap_or_default(),
-            c.age_s
-                .map(|a| format!(", {} old", age_text(a)))
-                .unwrap_or_default(),
-            if c.deviation {
-                ", deviation curve applied"
-            } else {
-                ""
+        "profile" | "file" => {
+            let mut details: Vec<String> = c.mode.iter().cloned().collect();
+            if let Some(a) = c.age_s {
+                details.push(format!("{} old", age_text(a)));
             }
-        ),
+            if c.deviation {
+                details.push("deviation curve applied".into());
+            }
+            format!(
+                "{} \"{}\"{}",
+                if c.source == "file" {
+                    "file profile"
+                } else {
+                    "profile"
+                },
+                c.profile.as_deref().unwrap_or(""),
+                if details.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", details.join(", "))
+                }
+            )
+        }
         "sim" => "the simulator's start calibration".into(),
         _ => "none (uncalibrated)".into(),
     };

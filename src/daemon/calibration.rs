@@ -124,7 +124,7 @@ pub fn gates(cfg: &CalibrationConfig) -> Result<Gates, Problem> {
         if numbers.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
             return Err(problem(&key, "must be finite and not negative"));
         }
-        if numbers.len() == 2 && !(numbers[0] < numbers[1]) {
+        if numbers.len() == 2 && numbers[0] >= numbers[1] {
             return Err(problem(
                 &key,
                 format!("range [{}, {}] is empty", numbers[0], numbers[1]),

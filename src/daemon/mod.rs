@@ -183,7 +183,6 @@ pub async fn serve(
     let built = backend::build(&cfg)?;
     let mut compass_cfg = built.compass;
     let cal_settings = calibration::Settings::from_config(&cfg, compass_cfg.expected_field)?;
-    let cal_started = calibration::load_at_start(&cfg, &mut compass_cfg)?;
     let source: Box<dyn crate::acquisition::SensorSource> = if built.publish_truth {
         built.source
     } else {
@@ -248,6 +247,10 @@ pub async fn serve(
             Some((p.display().to_string(), w))
         }
     };
+
+    // The calibration the core starts with (after the outputs, so that a
+    // bad address is the only line of a failed start).
+    let cal_started = calibration::load_at_start(&cfg, &mut compass_cfg)?;
 
     // Acquisition.
     let (tx, template_rx) = broadcast::channel::<Arc<Published>>(REPORT_CHANNEL_CAPACITY);
