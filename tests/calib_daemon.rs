@@ -652,3 +652,101 @@ fn an_unusable_state_dir_is_one_clear_line_naming_it() {
     );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
 }
+
+#[test]
+fn swing_session_adds_a_deviation_curve_to_the_running_calibration() {
+    let sb = Sandbox::new();
+    // Six headings 60 degrees apart, 2.4 s steady on each (the reference
+    // pairs with the last 2 s), turning between them at 60 deg/s.
+    let d = sb.start(&[
+        "sim.scenario=[{kind=\"steady\",duration_s=2.4},{kind=\"turn\",rate_dps=60.0,angle_deg=60.0}]",
+        "sim.speed_kn=0.0",
+        "sim.initial_heading_deg=10.0",
+        "calibration.gates.min_swing_points=6",
+        "calibration.gates.max_turn_rate_deg_s=90.0",
+    ]);
+    let mut c = d.client();
+    let r = cal(
+        &mut c,
+        "start",
+        json!({"mode": "swing", "profile": "swung"}),
+    );
+    assert_eq!(r["event"], "started", "{r}");
+    let e = cal(&mut c, "reference", json!({"heading_deg": "north"}));
+    assert_eq!(
+        e["message"],
+        "calibrate reference: \"heading_deg\" must be a number, got \"north\""
+    );
+    let mut w = d.client();
+    w.send(json!({"cmd": "watch", "enable": true}));
+    // Take a reference 2.1 s (21 reports) into each steady leg, with the
+    // simulator's true magnetic heading as the known one.
+    let (mut steady, mut last_h, mut taken) = (0, f64::NAN, Vec::new());
+    let start = Instant::now();
+    while taken.len() < 6 {
+        assert!(start.elapsed() < Duration::from_secs(40), "{taken:?}");
+        let v = w.recv().expect("stream");
+        if v["class"] != "SIM" {
+            continue;
+        }
+        let h = num(&v, "heading");
+        steady = if (h - last_h).abs() < 0.01 {
+            steady + 1
+        } else {
+            0
+        };
+        last_h = h;
+        if steady == 21 {
+            let r = cal(
+                &mut c,
+                "reference",
+                json!({"heading_deg": num(&v, "mheading")}),
+            );
+            assert_eq!(r["event"], "reference", "{r}");
+            taken.push(r["reference"].clone());
+        }
+    }
+    let s = cal(&mut c, "stop", json!({}));
+    assert_eq!(s["verdict"], "accepted", "{s}");
+    let f = &s["fit"];
+    assert_eq!(f["kind"], "deviation");
+    assert_eq!(f["swing"].as_array().unwrap().len(), 6);
+    // The simulator starts with its exact iron calibration: what is left is
+    // small and smooth.
+    assert!(num(f, "residual_deg") < 0.5, "{f}");
+    let coeffs: Vec<f64> = f["deviation_deg"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(coeffs.iter().all(|c| c.abs() < 2.0), "{coeffs:?}");
+    assert_eq!(cal(&mut c, "commit", json!({}))["event"], "committed");
+
+    let file = store::load_calibration_file(&sb.dir.path().join("state/calibration.toml")).unwrap();
+    let p = &file.profiles["swung"];
+    assert_eq!(p.mode, CalibrationMode::Manual);
+    assert_eq!(p.offset_ut, SIM_HARD_IRON_UT);
+    let stored = p.coeffs_deg.expect("a deviation curve");
+    for (s, c) in stored.iter().zip(&coeffs) {
+        assert!((s - c).abs() < 1e-3, "{stored:?} vs {coeffs:?}");
+    }
+    let st = d.client().request(json!({"cmd": "status"}));
+    assert_eq!(st["calibration"]["deviation"], true, "{st}");
+    let out = common::run(
+        common::COMPASSCTL,
+        &[
+            "--socket".into(),
+            d.socket.display().to_string(),
+            "deviation".into(),
+        ],
+        &[],
+    );
+    assert!(
+        out.stdout
+            .starts_with("Deviation card: the daemon's profile \"swung\"\n"),
+        "{}",
+        out.stdout
+    );
+    assert!(out.stdout.contains("6 measured points"), "{}", out.stdout);
+}
