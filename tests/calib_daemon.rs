@@ -324,7 +324,9 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
         after_rms < 1.0 && after_rms < before_rms / 10.0,
         "heading error {before_rms:.2} deg before, {after_rms:.2} deg after"
     );
-    println!("heading error RMS over a circle: uncalibrated {before_rms:.2} deg, calibrated {after_rms:.2} deg");
+    println!(
+        "level session: offset {off:?} uT (platform {SIM_HARD_IRON_UT:?}), horizontal field {h:.2} uT; heading error RMS over a circle: uncalibrated {before_rms:.2} deg, calibrated {after_rms:.2} deg"
+    );
     let a = d.client().request(json!({"cmd": "poll"}));
     assert!(!flags(&a).contains(&"uncalibrated".to_string()), "{a}");
 

@@ -18,7 +18,8 @@
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, TryLockError};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -672,6 +673,9 @@ pub struct Service {
     reports: Mutex<broadcast::Receiver<Arc<Published>>>,
     stop: watch::Receiver<bool>,
     settings: Settings,
+    /// Reports the feed skipped while a request held the state (a fit or a
+    /// save): it never waits for one.
+    skipped: AtomicU64,
 }
 
 impl std::fmt::Debug for Service {
@@ -842,6 +846,7 @@ impl Service {
             reports: Mutex::new(reports),
             stop,
             settings,
+            skipped: AtomicU64::new(0),
         })
     }
 
@@ -1088,6 +1093,7 @@ impl Service {
             None
         };
         inner.next_id += 1;
+        self.skipped.store(0, Ordering::Relaxed);
         let id = inner.next_id;
         let rx = self
             .reports
@@ -1225,13 +1231,21 @@ impl Service {
     }
 
     /// Feeds one report to session `id`; false when that session is gone.
+    /// Runs on a tokio worker: while a request holds the state (fitting,
+    /// saving) the report is skipped and counted as lost, never waited for.
     fn add_report(&self, id: u64, p: &Published) -> bool {
-        let Ok(mut inner) = self.inner.lock() else {
-            return false;
+        let mut inner = match self.inner.try_lock() {
+            Ok(g) => g,
+            Err(TryLockError::WouldBlock) => {
+                self.skipped.fetch_add(1, Ordering::Relaxed);
+                return true;
+            }
+            Err(TryLockError::Poisoned(_)) => return false,
         };
         let Some(s) = inner.session.as_mut().filter(|s| s.id == id) else {
             return false;
         };
+        s.lost += self.skipped.swap(0, Ordering::Relaxed);
         if s.accepted.is_some() {
             return true;
         }
@@ -1259,8 +1273,13 @@ impl Service {
     }
 
     fn add_lost(&self, id: u64, k: u64) -> bool {
-        let Ok(mut inner) = self.inner.lock() else {
-            return false;
+        let mut inner = match self.inner.try_lock() {
+            Ok(g) => g,
+            Err(TryLockError::WouldBlock) => {
+                self.skipped.fetch_add(k, Ordering::Relaxed);
+                return true;
+            }
+            Err(TryLockError::Poisoned(_)) => return false,
         };
         match inner.session.as_mut().filter(|s| s.id == id) {
             Some(s) => {
