@@ -197,7 +197,7 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
         all_uncal,
         "reports without the uncalibrated flag before commit"
     );
-    // 12 uT of hard iron against a 19.5 uT horizontal field.
+    // 14.4 uT of horizontal hard iron against a 20 uT horizontal field.
     assert!(
         before_rms > 10.0,
         "uncalibrated error only {before_rms} deg"
@@ -265,9 +265,10 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
         "fitted offset {off:?}, platform {SIM_HARD_IRON_UT:?}"
     );
     assert_eq!(s["fit"]["kind"], "level");
-    // The horizontal field at the Solent in 2026: about 19.5 uT.
+    // The horizontal field of the World Magnetic Model at the Solent in
+    // June 2026: hypot(19.957, 0.285) = 19.96 uT.
     let h = num(&s["fit"], "field_ut");
-    assert!((h - 19.5).abs() < 1.0, "horizontal field {h}");
+    assert!((h - 19.96).abs() < 0.3, "horizontal field {h}");
     // The starter's stream hears the verdict too.
     let start = Instant::now();
     loop {
