@@ -10,6 +10,7 @@
 //! core's job.
 
 pub mod backend;
+pub mod calibration;
 pub mod config;
 pub mod geo;
 pub mod nmea_out;
@@ -62,6 +63,8 @@ pub enum DaemonError {
     Serial { path: String, message: String },
     #[error("nmea.udp.target {target}: {message}")]
     Udp { target: String, message: String },
+    #[error("daemon.state_dir {path}: {message}")]
+    StateDir { path: String, message: String },
     #[error("--record {path}: {message}")]
     Record { path: String, message: String },
     #[error("cannot start: {0}")]
@@ -182,13 +185,6 @@ pub async fn serve(
     let cfg = loaded.config.clone();
     let built = backend::build(&cfg)?;
     let mut compass_cfg = built.compass;
-    // The declination chain decides the declination from the start; the
-    // backend's expected field (the simulator's) stays unless it has one.
-    let mut geo = geo::GeoService::new(&cfg);
-    compass_cfg.declination = geo.initial().declination;
-    if let Some(e) = geo.initial().expected {
-        compass_cfg.expected_field = Some(e);
-    }
     let source: Box<dyn crate::acquisition::SensorSource> = if built.publish_truth {
         built.source
     } else {
@@ -254,9 +250,22 @@ pub async fn serve(
         }
     };
 
+    // The calibration the core starts with (after the outputs, so that a
+    // bad address is the only line of a failed start).
+    let cal_started = calibration::load_at_start(&cfg, &mut compass_cfg)?;
+
+    // The declination chain (after the state directory is known to be
+    // usable: it reads the last position there) decides the declination from the start; the
+    // backend's expected field (the simulator's) stays unless it has one.
+    let mut geo = geo::GeoService::new(&cfg);
+    compass_cfg.declination = geo.initial().declination;
+    if let Some(e) = geo.initial().expected {
+        compass_cfg.expected_field = Some(e);
+    }
+    let cal_settings = calibration::Settings::from_config(&cfg, compass_cfg.expected_field)?;
+
     // Acquisition.
     let (tx, template_rx) = broadcast::channel::<Arc<Published>>(REPORT_CHANNEL_CAPACITY);
-    let calibrated = compass_cfg.iron.is_some();
     let declination = geo.initial().status();
     // Subscribers that must see every report subscribe before the first one.
     let latest_sub = tx.subscribe();
@@ -265,6 +274,14 @@ pub async fn serve(
     let acq = acquisition::spawn(source, Compass::new(compass_cfg), tx.clone())
         .map_err(|e| DaemonError::Start(format!("acquisition thread: {}", io_message(&e))))?;
 
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let calibration = calibration::Service::new(
+        cal_started,
+        cal_settings,
+        acq.commands.clone(),
+        template_rx.resubscribe(),
+        stop_rx.clone(),
+    );
     let (latest_tx, latest_rx) = watch::channel::<Option<Arc<Published>>>(None);
     let shared = Arc::new(Shared {
         started: Instant::now(),
@@ -278,19 +295,16 @@ pub async fn serve(
         publishers: Mutex::new(Vec::new()),
         sinks: Mutex::new(Vec::new()),
         latest: latest_rx,
-        live: Mutex::new(Live {
-            declination,
-            calibrated,
-        }),
+        live: Mutex::new(Live { declination }),
         admin_gid,
         admin_group: cfg.socket.admin_group.clone(),
         latency: Arc::new(status::LatencyRing::default()),
         gps: std::sync::OnceLock::new(),
+        calibration,
     });
     let geo_handle = geo
         .start(acq.commands.clone(), shared.clone())
         .map_err(|e| DaemonError::Start(format!("GPS input: {}", io_message(&e))))?;
-    let (stop_tx, stop_rx) = watch::channel(false);
     let mut tasks = tokio::task::JoinSet::new();
 
     // The poll cache.

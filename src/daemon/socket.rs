@@ -267,10 +267,14 @@ struct Connection<'a> {
     cred: Option<PeerCred>,
     rd: tokio::net::unix::OwnedReadHalf,
     /// The client's bounded queue, drained by its writer task.
-    out: mpsc::Sender<(String, Option<Instant>)>,
+    out: ClientTx,
     pending: Vec<u8>,
     watch: Option<Watch>,
 }
+
+/// A client's outgoing queue: lines, with the time their report left the
+/// core (for the latency figures) when they carry one.
+pub type ClientTx = mpsc::Sender<(String, Option<Instant>)>;
 
 /// Writes a client's queued lines until the queue closes, the client goes
 /// away or the daemon stops.
@@ -517,9 +521,17 @@ impl<'a> Connection<'a> {
             }
             Request::Status => Some(Reply::Status(Box::new(self.ctx.shared.status()))),
             Request::Version => Some(Reply::Version(Version::current())),
-            Request::Calibrate { action, .. } => Some(Reply::error(format!(
-                "calibrate {action}: calibration is not available in this build"
-            ))),
+            Request::Calibrate { action, args } => {
+                let caller = super::calibration::Caller {
+                    uid: self.cred.map(|c| c.uid),
+                    pid: self.cred.and_then(|c| c.pid),
+                    admin: self
+                        .cred
+                        .is_some_and(|c| is_admin(&c, self.ctx.shared.admin_gid)),
+                };
+                let calibration = self.ctx.shared.calibration.clone();
+                Some(calibration.request(&action, &args, caller, &self.out).await)
+            }
         }
     }
 

@@ -134,7 +134,6 @@ impl SinkCounters {
 #[derive(Debug, Clone, Default)]
 pub struct Live {
     pub declination: DeclinationStatus,
-    pub calibrated: bool,
 }
 
 /// Everything `STATUS` reads.
@@ -159,6 +158,8 @@ pub struct Shared {
     pub latency: Arc<LatencyRing>,
     /// The GPS input, when one is configured (set once at start).
     pub gps: OnceLock<Arc<super::geo::GpsShared>>,
+    /// The calibration store and session.
+    pub calibration: Arc<super::calibration::Service>,
 }
 
 impl Shared {
@@ -228,7 +229,7 @@ impl Shared {
                 offset_estimate: acq.offset_estimate,
                 offset_rate_per_s: acq.offset_rate_per_s,
             },
-            calibrated: live.calibrated,
+            calibrated: self.calibration.is_calibrated(),
             declination: live.declination,
             gps: gps.map(|g| g.status()),
             last_report,
@@ -253,6 +254,7 @@ impl Shared {
                 nmea: sinks,
                 publishers,
             },
+            calibration: self.calibration.status(),
         }
     }
 }
