@@ -249,3 +249,28 @@ fn usage_errors_exit_2() {
     let o = run(COMPASSD, &["--no-such-option".into()], &[]);
     assert_eq!(o.code(), Some(2), "{o:?}");
 }
+
+#[test]
+fn the_packaged_config_is_valid_and_names_only_what_this_machine_lacks() {
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/config/compassd.toml");
+    let o = common::run(
+        COMPASSD,
+        &["--config".into(), cfg.into(), "--check".into()],
+        &[],
+    );
+    // On a board with the devices, groups and runtime directory installed
+    // this is "configuration valid"; elsewhere only those are reported,
+    // one line each, and nothing about the configuration itself.
+    if o.code() == Some(0) {
+        return;
+    }
+    assert_eq!(o.code(), Some(1), "{o:?}");
+    for line in o.err_lines() {
+        assert!(
+            line.contains(": missing device (no such file)")
+                || line.contains(": no such group \"compassd")
+                || line.contains(": directory /run/compassd does not exist"),
+            "a configuration problem in the packaged config: {line}"
+        );
+    }
+}
