@@ -171,8 +171,14 @@ pub fn bind(
         .map_err(|e| fail("cannot set mode", &e))?;
     if let Some(group) = &cfg.group {
         let gid = resolve_group("socket.group", group)?;
-        std::os::unix::fs::chown(&path, None, Some(gid))
-            .map_err(|e| fail(&format!("cannot give it to group {group}"), &e))?;
+        // A new file already belongs to the process's group: no chown then
+        // (the systemd unit's seccomp filter refuses chown altogether).
+        // SAFETY: getegid has no preconditions and cannot fail.
+        let egid = unsafe { libc::getegid() };
+        if gid != egid {
+            std::os::unix::fs::chown(&path, None, Some(gid))
+                .map_err(|e| fail(&format!("cannot give it to group {group}"), &e))?;
+        }
     }
     listener
         .set_nonblocking(true)
