@@ -93,10 +93,11 @@ pub const CALIBRATE_ACTIONS: &[&str] = &[
     "abort",
     "profiles",
     "activate",
+    "accept_proposal",
 ];
 
 /// The `calibrate` actions only root or the admin group may send.
-pub const CALIBRATE_ADMIN_ACTIONS: &[&str] = &["commit", "activate"];
+pub const CALIBRATE_ADMIN_ACTIONS: &[&str] = &["commit", "activate", "accept_proposal"];
 
 /// The command names a request may carry.
 pub const KNOWN_COMMANDS: &[&str] = &["poll", "watch", "status", "version", "calibrate"];
@@ -499,6 +500,73 @@ pub struct CalibrationStatus {
     /// The calibration session, when one runs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub session: Option<Cal>,
+    /// Background hard-iron tracking (`calibration.track_hard_iron`); absent
+    /// when it is off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingStatus>,
+    /// A hard-iron update that tracking proposes and nobody has accepted
+    /// yet (`calibrate accept_proposal`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proposal: Option<CalProposal>,
+}
+
+/// Background hard-iron tracking, for `STATUS`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct TrackingStatus {
+    /// "collecting", "paused" (a calibration session runs) or "waiting"
+    /// (no report since the start or the pause).
+    pub state: String,
+    /// Length of a window, seconds of sample time.
+    pub window_s: f64,
+    /// Smallest offset change that makes a proposal, microtesla.
+    pub min_change_ut: f64,
+    /// The current window: seconds collected, samples stored and received.
+    pub elapsed_s: f64,
+    pub points: usize,
+    pub received: usize,
+    /// Windows judged, and of those accepted and refused by the gates (or
+    /// with no running calibration to compare with: refused).
+    pub windows: u64,
+    pub accepted: u64,
+    pub refused: u64,
+    /// Accepted windows whose offset differed by more than `min_change_ut`.
+    pub proposals: u64,
+    /// Reports the tracker missed because it fell behind.
+    pub lost: u64,
+    /// Why the last refused window was refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_reason: Option<String>,
+    /// Offset change found by the last accepted window, microtesla.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_change_ut: Option<f64>,
+    /// When the last window ended, RFC 3339.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_window: Option<String>,
+}
+
+/// A hard-iron update proposed by background tracking (`STATUS`
+/// `calibration.proposal`, `CAL` `proposed` and `proposal_accepted`). Only
+/// the offset changes; the running soft-iron matrix stays.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct CalProposal {
+    /// The proposed hard-iron offset, body frame, microtesla.
+    pub offset_ut: [f64; 3],
+    /// The running calibration's offset it would replace.
+    pub running_offset_ut: [f64; 3],
+    /// Length of the difference, microtesla.
+    pub change_ut: f64,
+    /// Whether the fit observed the vertical offset (the boat heeled
+    /// enough); else the vertical component is the running one.
+    pub z_estimated: bool,
+    /// The profile that accepting it updates.
+    pub profile: String,
+    /// When the window that found it ended, RFC 3339, and its age, seconds.
+    pub when: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub age_s: Option<f64>,
+    /// The window's fit and the figures the gates judged (no matrix: the
+    /// soft iron is not proposed).
+    pub fit: CalFit,
 }
 
 /// A known heading taken during a swing or three-heading session.
@@ -670,7 +738,8 @@ pub struct ProfileInfo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct Cal {
     /// "started", "progress", "status", "reference", "stopped",
-    /// "committed", "aborted", "profiles" or "activated".
+    /// "committed", "aborted", "profiles", "activated", "proposed" (background
+    /// tracking found a changed hard iron) or "proposal_accepted".
     pub event: String,
     /// "idle" (no session), "collecting", or "accepted" (stopped with an
     /// accepted fit that waits for commit or abort).
@@ -740,6 +809,10 @@ pub struct Cal {
     /// have chosen another at start.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub running: Option<ProfileInfo>,
+    /// A hard-iron update from background tracking (`proposed`,
+    /// `proposal_accepted`, and `status` while one waits).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proposal: Option<CalProposal>,
     /// A sentence for a person.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub message: Option<String>,
@@ -919,11 +992,11 @@ mod tests {
     }
 
     #[test]
-    fn only_commit_and_activate_need_an_administrator() {
+    fn only_commit_activate_and_accept_proposal_need_an_administrator() {
         for action in CALIBRATE_ACTIONS {
             let line = format!(r#"{{"cmd":"calibrate","action":"{action}"}}"#);
             let req = Request::parse(&line).unwrap();
-            let admin = *action == "commit" || *action == "activate";
+            let admin = matches!(*action, "commit" | "activate" | "accept_proposal");
             assert_eq!(req.is_state_changing(), admin, "{action}");
         }
     }

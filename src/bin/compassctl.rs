@@ -167,6 +167,9 @@ enum CalAction {
     Profiles,
     /// Makes a stored profile the active one and applies it.
     Activate { name: String },
+    /// Saves the hard-iron offset that background tracking proposes into
+    /// the running profile and applies it.
+    AcceptProposal,
 }
 
 /// A failure reported to the user: exit 1.
@@ -620,6 +623,31 @@ fn calibration_status_text(s: &Status) -> Vec<String> {
     if let Some(sess) = &c.session {
         out.push(format!("  session: {}", cal_line(sess)));
     }
+    if let Some(t) = &c.tracking {
+        let mut line = format!(
+            "  hard-iron tracking: {}, window {:.0}/{:.0} s; {} windows: {} accepted, {} refused",
+            t.state, t.elapsed_s, t.window_s, t.windows, t.accepted, t.refused
+        );
+        if let Some(ch) = t.last_change_ut {
+            line.push_str(&format!("; last change {ch:.2} uT"));
+        }
+        if let Some(r) = &t.last_reason {
+            line.push_str(&format!("; last refusal: {r}"));
+        }
+        out.push(line);
+    }
+    if let Some(p) = &c.proposal {
+        let o = p.offset_ut;
+        out.push(format!(
+            "  PROPOSED hard iron for \"{}\": [{:.2}, {:.2}, {:.2}] uT, a change of {:.2} uT ({}): compassctl calibrate accept-proposal",
+            p.profile,
+            o[0],
+            o[1],
+            o[2],
+            p.change_ut,
+            p.when
+        ));
+    }
     out
 }
 
@@ -892,6 +920,7 @@ fn calibrate(path: &Path, action: &CalAction, json: bool) -> Result<(), Failure>
         ),
         CalAction::Profiles => ("profiles", serde_json::json!({}), false),
         CalAction::Activate { name } => ("activate", serde_json::json!({"profile": name}), false),
+        CalAction::AcceptProposal => ("accept_proposal", serde_json::json!({}), false),
     };
     req["cmd"] = "calibrate".into();
     req["action"] = name.into();

@@ -7,12 +7,14 @@
 //! the simulator's start calibration, else none: a corrupt store means none);
 //! the session around the pure [`CalSession`]: its `CAL` progress stream to
 //! the client that started it, the recording of its raw samples, `stop` (fit
-//! and verdict) and `commit` (persist atomically, then apply to the core).
+//! and verdict) and `commit` (persist atomically, then apply to the core);
+//! background hard-iron tracking ([`tracking`]): its feed, the judging of
+//! its windows, and `accept_proposal` (persist, then apply, like a commit).
 //!
 //! Must never: block the acquisition thread (samples come from the report
 //! broadcast; a session that falls behind loses old reports and counts
-//! them), apply a fit the gates refused, or change the running calibration
-//! when saving it failed. Fits and file writes run on tokio's blocking pool,
+//! them), apply a fit the gates refused, apply a tracking proposal nobody
+//! accepted, or change the running calibration when saving it failed. Fits and file writes run on tokio's blocking pool,
 //! never on its workers.
 
 use std::collections::BTreeMap;
@@ -42,6 +44,10 @@ use crate::store::{
 use super::config::{io_message, Config, ConfigError, Problem};
 use super::{stopped, DaemonError};
 
+#[path = "tracking.rs"]
+pub mod tracking;
+use tracking::{Outcome, Proposal, TrackSettings, Tracker};
+
 /// Recordings of sessions kept in the state directory; older ones are
 /// removed when a session starts.
 pub const KEEP_RECORDINGS: usize = 20;
@@ -67,7 +73,20 @@ pub struct CalibrationConfig {
     /// Overrides of the quality gates (`calib::Gates` field names).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gates: Option<toml::Table>,
+    /// Background hard-iron tracking: while no session runs, judge a level
+    /// fit of every window by the gates and propose (never apply) a new
+    /// offset when it moved by more than `track_min_change_ut`.
+    pub track_hard_iron: bool,
+    /// Length of a tracking window, seconds.
+    pub track_window_s: f64,
+    /// Smallest offset change that makes a proposal, microtesla.
+    pub track_min_change_ut: f64,
 }
+
+/// Bounds of `calibration.track_window_s`, seconds.
+pub const TRACK_WINDOW_RANGE_S: [f64; 2] = [1.0, 86_400.0];
+/// Largest `calibration.track_min_change_ut`.
+pub const MAX_TRACK_MIN_CHANGE_UT: f64 = 100.0;
 
 impl Default for CalibrationConfig {
     fn default() -> Self {
@@ -76,6 +95,9 @@ impl Default for CalibrationConfig {
             file: None,
             record_raw: true,
             gates: None,
+            track_hard_iron: false,
+            track_window_s: 600.0,
+            track_min_change_ut: 1.0,
         }
     }
 }
@@ -164,6 +186,21 @@ pub fn validate(cfg: &CalibrationConfig) -> Vec<Problem> {
     }
     if let Err(p) = gates(cfg) {
         out.push(p);
+    }
+    let [lo, hi] = TRACK_WINDOW_RANGE_S;
+    let w = cfg.track_window_s;
+    if !(w.is_finite() && (lo..=hi).contains(&w)) {
+        out.push(problem(
+            "calibration.track_window_s",
+            format!("{w} is outside [{lo}, {hi}] s"),
+        ));
+    }
+    let c = cfg.track_min_change_ut;
+    if !(c.is_finite() && (0.0..=MAX_TRACK_MIN_CHANGE_UT).contains(&c)) {
+        out.push(problem(
+            "calibration.track_min_change_ut",
+            format!("{c} is outside [0, {MAX_TRACK_MIN_CHANGE_UT}] uT"),
+        ));
     }
     out
 }
@@ -361,6 +398,8 @@ pub struct Settings {
     /// The expected field the backend knows (World Magnetic Model), for the
     /// field gates.
     pub expected: Option<ExpectedField>,
+    /// Background hard-iron tracking; `None` when off.
+    pub tracking: Option<TrackSettings>,
 }
 
 impl Settings {
@@ -374,6 +413,10 @@ impl Settings {
                 .map_err(|p| DaemonError::Config(ConfigError::Invalid(vec![p])))?,
             record_raw: cfg.calibration.record_raw,
             expected,
+            tracking: cfg.calibration.track_hard_iron.then_some(TrackSettings {
+                window_s: cfg.calibration.track_window_s,
+                min_change_ut: cfg.calibration.track_min_change_ut,
+            }),
         })
     }
 }
@@ -665,6 +708,8 @@ struct Inner {
     problem: Option<String>,
     session: Option<Session>,
     next_id: u64,
+    /// Background hard-iron tracking, when on.
+    tracker: Option<Tracker>,
 }
 
 /// The calibration service shared by the socket connections.
@@ -677,6 +722,9 @@ pub struct Service {
     /// Reports the feed skipped while a request held the state (a fit or a
     /// save): it never waits for one.
     skipped: AtomicU64,
+    /// Connections that watch reports: they also hear tracking's `CAL`
+    /// `proposed` and `proposal_accepted` (own lock, never held for long).
+    listeners: Mutex<Vec<ClientTx>>,
 }
 
 impl std::fmt::Debug for Service {
@@ -835,20 +883,230 @@ impl Service {
         reports: broadcast::Receiver<Arc<Published>>,
         stop: watch::Receiver<bool>,
     ) -> Arc<Service> {
-        Arc::new(Service {
+        let tracker = settings
+            .tracking
+            .map(|t| Tracker::new(t, settings.gates.clone(), settings.expected));
+        let track_rx = tracker.as_ref().map(|_| reports.resubscribe());
+        let svc = Arc::new(Service {
             inner: Mutex::new(Inner {
                 store: started.store,
                 running: started.running,
                 problem: started.problem,
                 session: None,
                 next_id: 0,
+                tracker,
             }),
             commands,
             reports: Mutex::new(reports),
             stop,
             settings,
             skipped: AtomicU64::new(0),
-        })
+            listeners: Mutex::new(Vec::new()),
+        });
+        if let Some(rx) = track_rx {
+            match tokio::runtime::Handle::try_current() {
+                Ok(h) => {
+                    if let Some(t) = svc.settings.tracking {
+                        tracing::info!(
+                            window_s = t.window_s,
+                            min_change_ut = t.min_change_ut,
+                            "background hard-iron tracking on"
+                        );
+                    }
+                    h.spawn(track(svc.clone(), rx, svc.stop.clone()));
+                }
+                Err(_) => {
+                    tracing::warn!("background hard-iron tracking not started: no async runtime")
+                }
+            }
+        }
+        svc
+    }
+
+    /// Makes connection `out` hear tracking's `CAL` events (it watches
+    /// reports).
+    pub fn listen(&self, out: &ClientTx) {
+        if let Ok(mut l) = self.listeners.lock() {
+            l.retain(|c| !c.is_closed() && !c.same_channel(out));
+            l.push(out.clone());
+        }
+    }
+
+    /// Stops sending tracking's events to `out`.
+    pub fn unlisten(&self, out: &ClientTx) {
+        if let Ok(mut l) = self.listeners.lock() {
+            l.retain(|c| !c.is_closed() && !c.same_channel(out));
+        }
+    }
+
+    /// Sends a `CAL` report to the listening connections except `except`
+    /// (it gets the reply already); a full queue loses it.
+    fn tell_listeners(&self, cal: &Cal, except: Option<&ClientTx>) {
+        let line = Reply::Cal(Box::new(cal.clone())).to_line();
+        if let Ok(mut l) = self.listeners.lock() {
+            l.retain(|c| {
+                if except.is_some_and(|e| e.same_channel(c)) {
+                    return true;
+                }
+                !matches!(
+                    c.try_send((line.clone(), None)),
+                    Err(mpsc::error::TrySendError::Closed(_))
+                )
+            });
+        }
+    }
+
+    /// Feeds one report to the tracker; `Some(true)` when its window is due,
+    /// `None` when the state is gone. Runs on a tokio worker: while a request
+    /// holds the state the report is counted in `missed`, never waited for.
+    fn track_report(&self, p: &Published, missed: &mut u64) -> Option<bool> {
+        let mut inner = match self.inner.try_lock() {
+            Ok(g) => g,
+            Err(TryLockError::WouldBlock) => {
+                *missed += 1;
+                return Some(false);
+            }
+            Err(TryLockError::Poisoned(_)) => return None,
+        };
+        let session_running = inner.session.is_some();
+        let t = inner.tracker.as_mut()?;
+        if *missed > 0 {
+            t.add_lost(std::mem::take(missed));
+        }
+        Some(t.add(&p.att, session_running))
+    }
+
+    /// Judges the tracker's window (on the blocking pool: it fits). The fit
+    /// runs without holding the state.
+    fn end_window(&self) {
+        let cal = {
+            let Ok(mut inner) = self.inner.lock() else {
+                return;
+            };
+            match inner.tracker.as_mut().and_then(|t| t.take_window()) {
+                Some(c) => c,
+                None => return,
+            }
+        };
+        let verdict = cal.finish();
+        let Ok(mut guard) = self.inner.lock() else {
+            return;
+        };
+        let inner = &mut *guard;
+        let running = inner.running.iron;
+        let profile = proposal_profile_name(&inner.running);
+        let Some(t) = inner.tracker.as_mut() else {
+            return;
+        };
+        match t.judge(&cal, verdict, running.as_ref(), now_rfc3339()) {
+            Outcome::Refused(why) => {
+                tracing::debug!("hard-iron tracking: window refused: {why}");
+            }
+            Outcome::Unchanged {
+                change_ut,
+                withdrawn,
+            } => {
+                if withdrawn {
+                    tracing::info!(
+                        "hard-iron tracking: the offset agrees with the running calibration again ({change_ut:.2} uT); proposal withdrawn"
+                    );
+                } else {
+                    tracing::debug!(
+                        "hard-iron tracking: offset within {change_ut:.2} uT of the running calibration"
+                    );
+                }
+            }
+            Outcome::Proposed(p) => {
+                let c = proposed_cal(&p, &profile);
+                tracing::warn!(
+                    "hard-iron tracking proposes offset {} uT for profile \"{profile}\" (running {} uT, change {:.2} uT, residual {:.2} %, coverage {:.0} %); accept with: compassctl calibrate accept-proposal",
+                    offset_text(p.offset_ut),
+                    offset_text(p.running_offset_ut),
+                    p.change_ut,
+                    p.fit.residual_pct.unwrap_or(f64::NAN),
+                    p.fit.coverage_pct.unwrap_or(f64::NAN),
+                );
+                drop(guard);
+                self.tell_listeners(&c, None);
+            }
+        }
+    }
+
+    /// Saves the waiting tracking proposal as the running profile with the
+    /// new offset (made active), then applies it. A failed save changes
+    /// nothing and the proposal keeps waiting.
+    fn accept_proposal(
+        &self,
+        inner: &mut Inner,
+        caller: Caller,
+        out: &ClientTx,
+    ) -> Result<Cal, String> {
+        let Some(t) = inner.tracker.as_mut() else {
+            return Err(
+                "background hard-iron tracking is off (calibration.track_hard_iron = false): nothing is proposed"
+                    .into(),
+            );
+        };
+        let Some(p) = t.proposal().cloned() else {
+            return Err(format!(
+                "no hard-iron proposal to accept: {}",
+                t.why_no_proposal()
+            ));
+        };
+        if let Some(s) = &inner.session {
+            return Err(format!(
+                "a {} calibration session is running; commit or abort it first",
+                s.mode
+            ));
+        }
+        let Some(iron) = inner.running.iron else {
+            return Err("no running calibration to update".into());
+        };
+        let running_offset: [f64; 3] = iron.offset_ut.into();
+        if running_offset != p.running_offset_ut {
+            t.clear_proposal();
+            return Err(
+                "the running calibration changed since the proposal; it is dropped (the next window judges again)"
+                    .into(),
+            );
+        }
+        let (name, profile) =
+            proposed_profile(&inner.running, &p, self.settings.expected, now_rfc3339());
+        let mut next = inner.store.file().clone();
+        next.profiles.insert(name.clone(), profile.clone());
+        next.active = Some(name.clone());
+        inner.store.save(&next).map_err(|e| {
+            format!("cannot save the calibration; the running calibration is unchanged and the proposal still waits: {e}")
+        })?;
+        self.apply(&profile);
+        inner.running = Running::from_profile("profile", &name, &profile);
+        if let Some(t) = inner.tracker.as_mut() {
+            t.clear_proposal();
+        }
+        let c = Cal {
+            event: "proposal_accepted".into(),
+            state: "idle".into(),
+            profile: Some(name.clone()),
+            active: Some(name.clone()),
+            proposal: Some(p.to_protocol(&name, age_s(&p.when))),
+            message: Some(format!(
+                "hard-iron offset of profile \"{name}\" changed from {} to {} uT ({:.2} uT), saved to {} and applied",
+                offset_text(p.running_offset_ut),
+                offset_text(p.offset_ut),
+                p.change_ut,
+                inner.store.path().display()
+            )),
+            ..Cal::default()
+        };
+        tracing::info!(
+            profile = %name,
+            by = %caller.text(),
+            "hard-iron proposal accepted: offset {} -> {} uT",
+            offset_text(p.running_offset_ut),
+            offset_text(p.offset_ut)
+        );
+        self.tell_listeners(&c, Some(out));
+        Ok(c)
     }
 
     /// Whether the core runs with a hard/soft-iron calibration.
@@ -879,6 +1137,8 @@ impl Service {
             store: inner.store.path().display().to_string(),
             problem: inner.problem.clone(),
             session: inner.session.as_ref().map(|s| s.report("status")),
+            tracking: inner.tracker.as_ref().map(|t| t.status()),
+            proposal: waiting_proposal(&inner),
         }
     }
 
@@ -972,6 +1232,7 @@ impl Service {
                         event: "status".into(),
                         state: "idle".into(),
                         active: inner.running.name.clone(),
+                        proposal: waiting_proposal(inner),
                         message: Some("no calibration session".into()),
                         ..Cal::default()
                     },
@@ -997,6 +1258,10 @@ impl Service {
             "commit" => {
                 check_keys(args, &[])?;
                 self.commit(inner, caller, &out)?
+            }
+            "accept_proposal" => {
+                check_keys(args, &[])?;
+                self.accept_proposal(inner, caller, &out)?
             }
             "abort" => {
                 check_keys(args, &[])?;
@@ -1034,6 +1299,7 @@ impl Service {
                     .ok_or_else(|| format!("profile {name:?} vanished"))?;
                 self.apply(&p);
                 inner.running = Running::from_profile("profile", &name, &p);
+                drop_proposal(inner, "another profile was activated");
                 tracing::info!(profile = %name, by = %caller.text(), "calibration profile activated");
                 let mut c = self.profiles(inner, "activated");
                 c.profile = Some(name);
@@ -1153,6 +1419,7 @@ impl Service {
         })?;
         self.apply(&profile);
         inner.running = Running::from_profile("profile", &name, &profile);
+        drop_proposal(inner, "a new calibration was committed");
         let mut session = inner.session.take();
         let mut c = match &session {
             Some(s) => {
@@ -1406,6 +1673,150 @@ fn build_profile(s: &Session, r: &CalResult, running: &Running) -> Result<Profil
     Ok(p)
 }
 
+/// The profile a tracking proposal updates: the running one, or
+/// `default` when the simulator's start calibration runs.
+fn proposal_profile_name(running: &Running) -> String {
+    running.name.clone().unwrap_or_else(|| "default".into())
+}
+
+/// The waiting tracking proposal, published.
+fn waiting_proposal(inner: &Inner) -> Option<crate::protocol::CalProposal> {
+    let p = inner.tracker.as_ref()?.proposal()?;
+    Some(p.to_protocol(&proposal_profile_name(&inner.running), age_s(&p.when)))
+}
+
+/// Drops a waiting proposal when the running calibration changes under it.
+fn drop_proposal(inner: &mut Inner, why: &str) {
+    if inner.tracker.as_mut().is_some_and(|t| t.clear_proposal()) {
+        tracing::info!("hard-iron tracking: proposal dropped: {why}");
+    }
+}
+
+/// The `CAL` `proposed` report.
+fn proposed_cal(p: &Proposal, profile: &str) -> Cal {
+    Cal {
+        event: "proposed".into(),
+        state: "idle".into(),
+        profile: Some(profile.to_string()),
+        proposal: Some(p.to_protocol(profile, age_s(&p.when))),
+        message: Some(format!(
+            "the hard iron moved by {:.2} uT: offset {} uT instead of {} uT; accept with calibrate accept_proposal (nothing is applied until then)",
+            p.change_ut,
+            offset_text(p.offset_ut),
+            offset_text(p.running_offset_ut)
+        )),
+        ..Cal::default()
+    }
+}
+
+fn offset_text(o: [f64; 3]) -> String {
+    format!("[{:.2}, {:.2}, {:.2}]", o[0], o[1], o[2])
+}
+
+/// Marks the line a tracking update leaves in a profile's notes (only the
+/// latest is kept).
+const TRACKING_NOTE_PREFIX: &str = "hard-iron offset updated by background tracking";
+
+/// The profile an accepted proposal stores, and its name: the running
+/// profile with the new offset, made now (its age restarts); the soft iron,
+/// the deviation curve (measured when the offset was right, which the
+/// update restores) and the rest stay. With the simulator's start
+/// calibration (no profile) a manual profile `default` is made from it.
+fn proposed_profile(
+    running: &Running,
+    p: &Proposal,
+    expected: Option<ExpectedField>,
+    created: String,
+) -> (String, Profile) {
+    let name = proposal_profile_name(running);
+    let note = format!(
+        "{TRACKING_NOTE_PREFIX} at {}: {} -> {} uT ({:.2} uT), residual {:.2} %, {} points",
+        p.when,
+        offset_text(p.running_offset_ut),
+        offset_text(p.offset_ut),
+        p.change_ut,
+        p.fit.residual_pct.unwrap_or(f64::NAN),
+        p.fit.points
+    );
+    let mut profile = match (&running.profile, running.iron) {
+        (Some(prof), _) => {
+            let mut q = prof.clone();
+            let kept: Vec<&str> = q
+                .notes
+                .lines()
+                .filter(|l| !l.trim().starts_with(TRACKING_NOTE_PREFIX))
+                .collect();
+            let mut notes = kept.join("\n");
+            if !notes.is_empty() {
+                notes.push('\n');
+            }
+            notes.push_str(&note);
+            notes.push_str(&format!(
+                "; soft iron from the calibration of {}",
+                prof.created
+            ));
+            q.notes = notes;
+            q
+        }
+        (None, iron) => {
+            let iron = iron.unwrap_or_else(IronCorrection::identity);
+            let m = iron.matrix;
+            Profile {
+                mode: CalibrationMode::Manual,
+                created: String::new(),
+                offset_ut: p.offset_ut,
+                matrix: [
+                    [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+                    [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+                    [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+                ],
+                residual_ut: iron.residual_ut,
+                field_ut: expected.map(|e| e.total_ut).or(p.field_ut).unwrap_or(50.0),
+                dip_deg: None,
+                points: u32::try_from(p.fit.points).unwrap_or(u32::MAX),
+                coeffs_deg: None,
+                notes: format!("{note}; soft iron from the simulator's start calibration"),
+            }
+        }
+    };
+    profile.offset_ut = p.offset_ut;
+    profile.created = created;
+    (name, profile)
+}
+
+/// Feeds the tracker from the report broadcast and judges each window when
+/// it is due, until the daemon stops.
+async fn track(
+    svc: Arc<Service>,
+    mut rx: broadcast::Receiver<Arc<Published>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut missed = 0u64;
+    loop {
+        let m = tokio::select! {
+            _ = stopped(&mut stop) => return,
+            m = rx.recv() => m,
+        };
+        match m {
+            Ok(p) => match svc.track_report(&p, &mut missed) {
+                Some(true) => {
+                    let s = svc.clone();
+                    if tokio::task::spawn_blocking(move || s.end_window())
+                        .await
+                        .is_err()
+                    {
+                        tracing::error!("hard-iron tracking: judging a window failed");
+                    }
+                }
+                Some(false) => {}
+                None => return,
+            },
+            Err(broadcast::error::RecvError::Lagged(k)) => missed += k,
+            Err(broadcast::error::RecvError::Closed) => return,
+        }
+    }
+}
+
 /// Feeds session `id` from the report broadcast and sends its progress
 /// about once a second, until the session ends or the daemon stops.
 async fn feed(
@@ -1544,6 +1955,94 @@ mod tests {
             assert_eq!(m.to_string(), t);
         }
         assert_eq!(parse_mode("2d"), None);
+    }
+
+    #[test]
+    fn tracking_keys_are_checked_by_name() {
+        let cfg = CalibrationConfig {
+            track_window_s: 0.5,
+            track_min_change_ut: -1.0,
+            ..CalibrationConfig::default()
+        };
+        let p = validate(&cfg);
+        assert_eq!(p.len(), 2, "{p:?}");
+        assert_eq!(p[0].key, "calibration.track_window_s");
+        assert_eq!(p[0].message, "0.5 is outside [1, 86400] s");
+        assert_eq!(p[1].key, "calibration.track_min_change_ut");
+        assert_eq!(p[1].message, "-1 is outside [0, 100] uT");
+        let d = CalibrationConfig::default();
+        assert!(!d.track_hard_iron);
+        assert_eq!((d.track_window_s, d.track_min_change_ut), (600.0, 1.0));
+    }
+
+    fn proposal() -> Proposal {
+        Proposal {
+            offset_ut: [16.0, -11.0, 5.0],
+            running_offset_ut: [12.0, -8.0, 5.0],
+            change_ut: 5.0,
+            z_estimated: false,
+            field_ut: Some(49.2),
+            fit: CalFit {
+                kind: "level".into(),
+                residual_pct: Some(0.25),
+                points: 140,
+                ..CalFit::default()
+            },
+            when: "2026-06-01T12:00:00Z".into(),
+        }
+    }
+
+    #[test]
+    fn an_accepted_proposal_changes_only_the_offset_and_the_age_of_the_profile() {
+        let old = Profile {
+            mode: CalibrationMode::Level,
+            created: "2025-06-01T12:00:00Z".into(),
+            offset_ut: [12.0, -8.0, 5.0],
+            matrix: [[0.97, -0.02, 0.0], [-0.02, 1.03, 0.0], [0.0, 0.0, 1.0]],
+            residual_ut: 0.05,
+            field_ut: 49.2,
+            dip_deg: Some(66.1),
+            points: 120,
+            coeffs_deg: Some([0.5, 0.1, -0.2, 0.0, 0.0]),
+            notes: format!(
+                "{SWING_NOTE_PREFIX} 0.00->0.50\n{TRACKING_NOTE_PREFIX} at 2026-01-01T00:00:00Z: old"
+            ),
+        };
+        let running = Running::from_profile("profile", "motor-on", &old);
+        let (name, p) =
+            proposed_profile(&running, &proposal(), None, "2026-06-02T00:00:00Z".into());
+        assert_eq!(name, "motor-on");
+        assert_eq!(p.offset_ut, [16.0, -11.0, 5.0]);
+        assert_eq!(p.created, "2026-06-02T00:00:00Z");
+        assert_eq!(
+            (p.matrix, p.coeffs_deg, p.mode, p.dip_deg),
+            (old.matrix, old.coeffs_deg, old.mode, old.dip_deg)
+        );
+        // The swing's points stay for the deviation card; only the latest
+        // tracking note is kept.
+        assert_eq!(parse_swing_note(&p.notes).len(), 1);
+        assert_eq!(p.notes.matches(TRACKING_NOTE_PREFIX).count(), 1);
+        assert!(p.notes.ends_with(
+            "at 2026-06-01T12:00:00Z: [12.00, -8.00, 5.00] -> [16.00, -11.00, 5.00] uT (5.00 uT), residual 0.25 %, 140 points; soft iron from the calibration of 2025-06-01T12:00:00Z"
+        ), "{}", p.notes);
+        assert!(p.validate(Path::new("calibration.toml"), &name).is_ok());
+
+        // The simulator's start calibration has no profile: a manual one.
+        let sim = Running {
+            source: "sim",
+            iron: Some(old.iron_correction()),
+            ..Running::none()
+        };
+        let e = ExpectedField {
+            total_ut: 49.23,
+            dip_deg: 66.1,
+        };
+        let (name, p) = proposed_profile(&sim, &proposal(), Some(e), "2026-06-02T00:00:00Z".into());
+        assert_eq!(name, "default");
+        assert_eq!(p.mode, CalibrationMode::Manual);
+        assert_eq!((p.offset_ut, p.matrix), ([16.0, -11.0, 5.0], old.matrix));
+        assert_eq!((p.field_ut, p.points, p.coeffs_deg), (49.23, 140, None));
+        assert!(p.validate(Path::new("calibration.toml"), &name).is_ok());
     }
 
     #[test]

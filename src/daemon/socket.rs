@@ -509,6 +509,7 @@ impl<'a> Connection<'a> {
             Request::Watch { enable, rate_hz } => {
                 if !enable {
                     self.set_watch(None);
+                    self.ctx.shared.calibration.unlisten(&self.out);
                     return None;
                 }
                 if let Some(r) = rate_hz {
@@ -523,6 +524,8 @@ impl<'a> Connection<'a> {
                     decimator: Decimator::new(rate_hz, self.ctx.sensor_period_s),
                 };
                 self.set_watch(Some(w));
+                // Watchers also hear hard-iron tracking's proposals.
+                self.ctx.shared.calibration.listen(&self.out);
                 None
             }
             Request::Status => Some(Reply::Status(Box::new(self.ctx.shared.status()))),

@@ -1,0 +1,607 @@
+//! Background hard-iron tracking (`calibration.track_hard_iron`): while no
+//! calibration session runs, a level session collects each report's raw
+//! field and tilt (as a person's session does) for `track_window_s` of
+//! sample time; the window is then judged by the same gates as a session a
+//! person stops. An accepted window's hard-iron offset (only the offset: the
+//! soft iron stays as committed) is compared with the running calibration's;
+//! a change larger than `track_min_change_ut` becomes a proposal that waits
+//! for `calibrate accept_proposal`. Then the next window starts.
+//!
+//! Owns: the current window, the counters of judged windows with the last
+//! refusal, and the proposal.
+//!
+//! Must never: apply or save anything (accepting is the calibration
+//! service's job, and only when asked), collect while a person's session
+//! runs, or fit here: the service calls `finish` on the blocking pool. No
+//! I/O and no clock: times come in with the samples and as arguments.
+
+use crate::calib::session::SessionConfig;
+use crate::calib::{CalMode, CalResult, CalSession, Fitted, Gates, Refusal};
+use crate::core::{Attitude, ExpectedField, IronCorrection};
+use crate::protocol::{round_to, CalFit, CalProposal, TrackingStatus};
+
+/// `[calibration]` `track_window_s` and `track_min_change_ut`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackSettings {
+    /// Length of a window, seconds of sample time.
+    pub window_s: f64,
+    /// Smallest offset change that makes a proposal, microtesla.
+    pub min_change_ut: f64,
+}
+
+/// The reason counted when there is no running calibration to compare an
+/// accepted window with.
+pub const NO_RUNNING_CALIBRATION: &str =
+    "no running calibration to compare with (calibrate start --mode level first)";
+
+/// A hard-iron update found by a window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Proposal {
+    /// Proposed offset, body frame, microtesla.
+    pub offset_ut: [f64; 3],
+    /// The running offset it was compared with.
+    pub running_offset_ut: [f64; 3],
+    /// Length of `offset_ut - running_offset_ut`.
+    pub change_ut: f64,
+    /// Whether the vertical offset was observed (else it is the running one).
+    pub z_estimated: bool,
+    /// Mean total field of the window's samples through the running soft
+    /// iron and the proposed offset, microtesla.
+    pub field_ut: Option<f64>,
+    /// The window's fit figures (no offset or matrix: see `offset_ut`).
+    pub fit: CalFit,
+    /// When the window ended, RFC 3339.
+    pub when: String,
+}
+
+impl Proposal {
+    /// The published form; `profile` is the one accepting it updates.
+    pub fn to_protocol(&self, profile: &str, age_s: Option<f64>) -> CalProposal {
+        let r4 = |v: f64| round_to(v, 0.0001);
+        CalProposal {
+            offset_ut: self.offset_ut.map(r4),
+            running_offset_ut: self.running_offset_ut.map(r4),
+            change_ut: r4(self.change_ut),
+            z_estimated: self.z_estimated,
+            profile: profile.to_string(),
+            when: self.when.clone(),
+            age_s,
+            fit: self.fit.clone(),
+        }
+    }
+}
+
+/// What judging a window came to.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Refused by a gate (or nothing to compare with): the reasons, in words.
+    Refused(String),
+    /// Accepted, and the offset agrees with the running one within
+    /// `min_change_ut`. `withdrawn`: a waiting proposal was dropped, since
+    /// the hard iron is back where the running calibration has it.
+    Unchanged { change_ut: f64, withdrawn: bool },
+    /// Accepted with a larger change: the new proposal (it replaces any
+    /// waiting one).
+    Proposed(Proposal),
+}
+
+/// The offset an accepted level fit proposes against the running one: the
+/// fitted horizontal components, the fitted vertical one only when the fit
+/// observed it (else the running one), and the length of the change. `None`
+/// for fits that are not level fits.
+pub fn proposed_offset(
+    r: &CalResult,
+    running_offset_ut: [f64; 3],
+) -> Option<([f64; 3], f64, bool)> {
+    let Fitted::Level(f) = &r.fit else {
+        return None;
+    };
+    let fitted = f.calibration.offset_ut;
+    let z_estimated = f.offset_z_estimated;
+    let offset = [
+        fitted[0],
+        fitted[1],
+        if z_estimated {
+            fitted[2]
+        } else {
+            running_offset_ut[2]
+        },
+    ];
+    let change = (0..3)
+        .map(|i| (offset[i] - running_offset_ut[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    Some((offset, change, z_estimated))
+}
+
+struct Window {
+    cal: CalSession,
+    t0_s: f64,
+    last_t_s: f64,
+}
+
+/// The tracker: the current window and what the windows found.
+pub struct Tracker {
+    settings: TrackSettings,
+    gates: Gates,
+    expected: Option<ExpectedField>,
+    window: Option<Window>,
+    paused: bool,
+    windows: u64,
+    accepted: u64,
+    refused: u64,
+    proposals: u64,
+    lost: u64,
+    last_reason: Option<String>,
+    last_change_ut: Option<f64>,
+    last_window: Option<String>,
+    proposal: Option<Proposal>,
+}
+
+impl std::fmt::Debug for Tracker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Tracker")
+            .field("settings", &self.settings)
+            .field("windows", &self.windows)
+            .field("proposal", &self.proposal)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Tracker {
+    /// A tracker judging windows by `gates`, with the expected field (World
+    /// Magnetic Model) for the field gates when known.
+    pub fn new(settings: TrackSettings, gates: Gates, expected: Option<ExpectedField>) -> Tracker {
+        Tracker {
+            settings,
+            gates,
+            expected,
+            window: None,
+            paused: false,
+            windows: 0,
+            accepted: 0,
+            refused: 0,
+            proposals: 0,
+            lost: 0,
+            last_reason: None,
+            last_change_ut: None,
+            last_window: None,
+            proposal: None,
+        }
+    }
+
+    /// A level session like a person's, but without the refits for
+    /// progress reports (nobody follows a window, and a long window would
+    /// refit thousands of points every few samples).
+    fn new_session(&self) -> CalSession {
+        let config = SessionConfig {
+            refit_every: usize::MAX,
+            ..SessionConfig::default()
+        };
+        let cal = CalSession::with_config(
+            CalMode::Level,
+            self.gates.clone(),
+            self.expected.map(|e| e.total_ut),
+            config,
+        );
+        match self.expected {
+            Some(e) => cal.with_expected_dip_deg(e.dip_deg),
+            None => cal,
+        }
+    }
+
+    /// Feeds one report. While a person's session runs (`session_running`)
+    /// the window is dropped and tracking pauses; the next report after it
+    /// starts a new window. True when the window is due for judging
+    /// ([`Tracker::take_window`]).
+    pub fn add(&mut self, a: &Attitude, session_running: bool) -> bool {
+        if session_running {
+            self.paused = true;
+            self.window = None;
+            return false;
+        }
+        self.paused = false;
+        if self.window.as_ref().is_some_and(|w| a.t_s < w.last_t_s) {
+            // Sample time went backwards (a restarted source): start over.
+            self.window = None;
+        }
+        if self.window.is_none() {
+            self.window = Some(Window {
+                cal: self.new_session(),
+                t0_s: a.t_s,
+                last_t_s: a.t_s,
+            });
+        }
+        let window_s = self.settings.window_s;
+        let Some(w) = self.window.as_mut() else {
+            return false;
+        };
+        // A sample the session cannot take (no tilt, non-finite) is left
+        // out, as in a person's session.
+        let _ = w.cal.add_sample(
+            a.raw_body_ut,
+            a.pitch_deg,
+            a.roll_deg,
+            a.compass_heading_deg,
+            a.t_s,
+        );
+        w.last_t_s = a.t_s;
+        a.t_s - w.t0_s >= window_s
+    }
+
+    /// Reports the feed missed (it fell behind).
+    pub fn add_lost(&mut self, k: u64) {
+        self.lost += k;
+    }
+
+    /// Ends the current window and gives its session for `finish`; the
+    /// next report starts a new one.
+    pub fn take_window(&mut self) -> Option<CalSession> {
+        self.window.take().map(|w| w.cal)
+    }
+
+    /// Judges a finished window: `verdict` is `cal.finish()`, `running` the
+    /// calibration the core applies now, `when` the time now (RFC 3339).
+    pub fn judge(
+        &mut self,
+        cal: &CalSession,
+        verdict: Result<CalResult, Refusal>,
+        running: Option<&IronCorrection>,
+        when: String,
+    ) -> Outcome {
+        self.windows += 1;
+        self.last_window = Some(when.clone());
+        let r = match verdict {
+            Ok(r) => r,
+            Err(refusal) => return self.refuse(reasons_text(&refusal)),
+        };
+        let Some(running) = running else {
+            return self.refuse(NO_RUNNING_CALIBRATION.to_string());
+        };
+        let running_offset_ut: [f64; 3] = running.offset_ut.into();
+        let Some((offset_ut, change_ut, z_estimated)) = proposed_offset(&r, running_offset_ut)
+        else {
+            return self.refuse(format!("a {} fit is not a level fit", r.mode));
+        };
+        self.accepted += 1;
+        self.last_change_ut = Some(change_ut);
+        if change_ut <= self.settings.min_change_ut {
+            let withdrawn = self.proposal.take().is_some();
+            return Outcome::Unchanged {
+                change_ut,
+                withdrawn,
+            };
+        }
+        let mut fit = CalFit::describe(&r.fit, &r.quality, None, None);
+        fit.offset_ut = None;
+        fit.matrix = None;
+        let proposal = Proposal {
+            offset_ut,
+            running_offset_ut,
+            change_ut,
+            z_estimated,
+            field_ut: mean_field_ut(&cal.raw_points(), running, offset_ut),
+            fit,
+            when,
+        };
+        self.proposals += 1;
+        self.proposal = Some(proposal.clone());
+        Outcome::Proposed(proposal)
+    }
+
+    fn refuse(&mut self, reason: String) -> Outcome {
+        self.refused += 1;
+        self.last_reason = Some(reason.clone());
+        Outcome::Refused(reason)
+    }
+
+    /// The proposal waiting for `accept_proposal`.
+    pub fn proposal(&self) -> Option<&Proposal> {
+        self.proposal.as_ref()
+    }
+
+    /// Drops the waiting proposal (accepted, or the running calibration
+    /// changed under it); whether there was one.
+    pub fn clear_proposal(&mut self) -> bool {
+        self.proposal.take().is_some()
+    }
+
+    /// Why there is no proposal, in words.
+    pub fn why_no_proposal(&self) -> String {
+        if self.windows == 0 {
+            format!(
+                "no tracking window has ended yet (each takes {} s of turning through a full circle)",
+                self.settings.window_s
+            )
+        } else if self.accepted == 0 {
+            format!(
+                "none of {} tracking windows passed the gates (last: {})",
+                self.windows,
+                self.last_reason.as_deref().unwrap_or("?")
+            )
+        } else {
+            format!(
+                "the last accepted window found the offset within {} uT of the running one ({:.2} uT)",
+                self.settings.min_change_ut,
+                self.last_change_ut.unwrap_or(0.0)
+            )
+        }
+    }
+
+    /// The published state.
+    pub fn status(&self) -> TrackingStatus {
+        let (elapsed_s, points, received) = match &self.window {
+            Some(w) => {
+                let p = w.cal.progress();
+                (round_to(w.last_t_s - w.t0_s, 0.1), p.points, p.received)
+            }
+            None => (0.0, 0, 0),
+        };
+        TrackingStatus {
+            state: if self.paused {
+                "paused"
+            } else if self.window.is_some() {
+                "collecting"
+            } else {
+                "waiting"
+            }
+            .into(),
+            window_s: self.settings.window_s,
+            min_change_ut: self.settings.min_change_ut,
+            elapsed_s,
+            points,
+            received,
+            windows: self.windows,
+            accepted: self.accepted,
+            refused: self.refused,
+            proposals: self.proposals,
+            lost: self.lost,
+            last_reason: self.last_reason.clone(),
+            last_change_ut: self.last_change_ut.map(|c| round_to(c, 0.0001)),
+            last_window: self.last_window.clone(),
+        }
+    }
+}
+
+fn reasons_text(r: &Refusal) -> String {
+    r.reasons
+        .iter()
+        .map(|r| r.to_string())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// Mean `|W (h - b)|` over the raw points with the running matrix `W` and
+/// the proposed offset `b`.
+fn mean_field_ut(raw: &[[f64; 3]], running: &IronCorrection, offset_ut: [f64; 3]) -> Option<f64> {
+    if raw.is_empty() {
+        return None;
+    }
+    let b = nalgebra::Vector3::from(offset_ut);
+    let sum: f64 = raw
+        .iter()
+        .map(|h| (running.matrix * (nalgebra::Vector3::from(*h) - b)).norm())
+        .sum();
+    Some(sum / raw.len() as f64).filter(|f| f.is_finite())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::{DeclinationSource, Flags, StatusLetter};
+    use nalgebra::{Matrix3, Vector3};
+
+    /// Earth's field at the Solent (World Magnetic Model, June 2026):
+    /// horizontal 19.96 uT to magnetic north, 45.0 uT down (dip 66.1).
+    const H_UT: f64 = 19.96;
+    const Z_UT: f64 = 45.0;
+
+    fn expected() -> ExpectedField {
+        ExpectedField {
+            total_ut: H_UT.hypot(Z_UT),
+            dip_deg: Z_UT.atan2(H_UT).to_degrees(),
+        }
+    }
+
+    /// The report of a level boat on magnetic heading `heading_deg` at
+    /// `t_s`, with the platform's hard iron `hard_ut` (no soft iron).
+    fn report(heading_deg: f64, t_s: f64, hard_ut: [f64; 3]) -> Attitude {
+        let h = heading_deg.to_radians();
+        // Body frame, forward-right-down: north field seen at heading h.
+        let body = [H_UT * h.cos(), -H_UT * h.sin(), Z_UT];
+        Attitude {
+            seq: 0,
+            t_s,
+            heading_deg: None,
+            mheading_deg: heading_deg,
+            compass_heading_deg: heading_deg,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            declination_deg: None,
+            declination_source: DeclinationSource::None,
+            deviation_deg: 0.0,
+            rot_dpm: None,
+            heading_sigma_deg: 0.0,
+            field_ut: 0.0,
+            dip_deg: 0.0,
+            field_body_ut: body,
+            raw_body_ut: [
+                body[0] + hard_ut[0],
+                body[1] + hard_ut[1],
+                body[2] + hard_ut[2],
+            ],
+            mag_st: StatusLetter::N,
+            pitch_st: StatusLetter::N,
+            roll_st: StatusLetter::N,
+            flags: Flags::default(),
+        }
+    }
+
+    fn running(offset: [f64; 3]) -> IronCorrection {
+        IronCorrection {
+            offset_ut: Vector3::from(offset),
+            matrix: Matrix3::identity(),
+            residual_ut: 0.0,
+        }
+    }
+
+    fn tracker(window_s: f64) -> Tracker {
+        Tracker::new(
+            TrackSettings {
+                window_s,
+                min_change_ut: 1.0,
+            },
+            Gates::default(),
+            Some(expected()),
+        )
+    }
+
+    /// Feeds a turn at 20 deg/s, 10 Hz, from `t0_s` until the window is
+    /// due; returns the number of reports fed.
+    fn feed_turn(t: &mut Tracker, t0_s: f64, hard_ut: [f64; 3]) -> usize {
+        for i in 0..10_000 {
+            let ts = t0_s + i as f64 * 0.1;
+            if t.add(&report(2.0 * i as f64, ts, hard_ut), false) {
+                return i + 1;
+            }
+        }
+        panic!("the window never ended");
+    }
+
+    fn judge_window(t: &mut Tracker, run: &IronCorrection) -> Outcome {
+        let cal = t.take_window().expect("a window");
+        let verdict = cal.finish();
+        t.judge(&cal, verdict, Some(run), "2026-06-01T12:00:00Z".into())
+    }
+
+    #[test]
+    fn a_moved_offset_is_proposed_with_its_horizontal_change_only() {
+        // The platform's hard iron moved by (3, -4) uT horizontally; the
+        // running calibration has the old one, with a vertical 5 uT that a
+        // level turn cannot see.
+        let mut t = tracker(20.0);
+        let run = running([12.0, -8.0, 5.0]);
+        // 20 s at 10 Hz: the report at 20.0 s ends the window (201 reports).
+        assert_eq!(feed_turn(&mut t, 100.0, [15.0, -12.0, 5.0]), 201);
+        let Outcome::Proposed(p) = judge_window(&mut t, &run) else {
+            panic!("no proposal: {:?}", t.status());
+        };
+        assert!((p.offset_ut[0] - 15.0).abs() < 1e-6, "{p:?}");
+        assert!((p.offset_ut[1] + 12.0).abs() < 1e-6, "{p:?}");
+        assert!(!p.z_estimated);
+        assert_eq!(p.offset_ut[2], 5.0);
+        assert_eq!(p.running_offset_ut, [12.0, -8.0, 5.0]);
+        // hypot(3, 4) = 5.
+        assert!((p.change_ut - 5.0).abs() < 1e-6, "{}", p.change_ut);
+        // |field| through the proposed offset = hypot(19.96, 45.0) = 49.23.
+        assert!((p.field_ut.unwrap() - 49.228).abs() < 0.01, "{p:?}");
+        assert_eq!(p.fit.kind, "level");
+        assert!(p.fit.offset_ut.is_none() && p.fit.matrix.is_none());
+        assert!((p.fit.field_ut.unwrap() - H_UT).abs() < 1e-3);
+        let s = t.status();
+        assert_eq!(
+            (s.windows, s.accepted, s.refused, s.proposals),
+            (1, 1, 0, 1)
+        );
+        assert_eq!(s.state, "waiting");
+        assert_eq!(t.proposal(), Some(&p));
+        let c = p.to_protocol("default", Some(3.0));
+        assert_eq!(c.change_ut, 5.0);
+        assert_eq!(c.profile, "default");
+    }
+
+    #[test]
+    fn a_small_change_proposes_nothing_and_withdraws_a_waiting_proposal() {
+        let mut t = tracker(20.0);
+        let old = running([12.0, -8.0, 5.0]);
+        feed_turn(&mut t, 0.0, [15.0, -12.0, 5.0]);
+        assert!(matches!(judge_window(&mut t, &old), Outcome::Proposed(_)));
+        // Back to 0.6 uT from the running offset: within 1 uT.
+        feed_turn(&mut t, 30.0, [12.6, -8.0, 5.0]);
+        match judge_window(&mut t, &old) {
+            Outcome::Unchanged {
+                change_ut,
+                withdrawn,
+            } => {
+                assert!((change_ut - 0.6).abs() < 1e-6, "{change_ut}");
+                assert!(withdrawn);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(t.proposal().is_none());
+        assert!(t.why_no_proposal().starts_with(
+            "the last accepted window found the offset within 1 uT of the running one (0.60 uT)"
+        ));
+        let s = t.status();
+        assert_eq!((s.windows, s.accepted, s.proposals), (2, 2, 1));
+    }
+
+    #[test]
+    fn a_window_without_a_turn_is_refused_for_coverage_and_counted() {
+        let mut t = tracker(10.0);
+        assert!(t
+            .why_no_proposal()
+            .starts_with("no tracking window has ended yet"));
+        // Swinging +-30 degrees about north: 60 degrees of coverage.
+        let mut due = false;
+        for i in 0..=100 {
+            let h = 30.0 * (i as f64 * 0.2).sin();
+            due = t.add(&report(h, i as f64 * 0.1, [12.0, -8.0, 5.0]), false);
+            if due {
+                break;
+            }
+        }
+        assert!(due);
+        let run = running([12.0, -8.0, 5.0]);
+        let Outcome::Refused(why) = judge_window(&mut t, &run) else {
+            panic!("accepted a 60 degree swing");
+        };
+        assert!(why.contains("heading coverage too small: "), "{why}");
+        let s = t.status();
+        assert_eq!((s.windows, s.accepted, s.refused), (1, 0, 1));
+        assert_eq!(s.last_reason.as_deref(), Some(why.as_str()));
+        assert!(t
+            .why_no_proposal()
+            .starts_with("none of 1 tracking windows passed the gates"));
+    }
+
+    #[test]
+    fn without_a_running_calibration_an_accepted_window_is_refused() {
+        let mut t = tracker(20.0);
+        feed_turn(&mut t, 0.0, [15.0, -12.0, 5.0]);
+        let cal = t.take_window().unwrap();
+        let verdict = cal.finish();
+        assert!(verdict.is_ok());
+        let o = t.judge(&cal, verdict, None, "2026-06-01T12:00:00Z".into());
+        assert_eq!(o, Outcome::Refused(NO_RUNNING_CALIBRATION.into()));
+    }
+
+    #[test]
+    fn a_session_pauses_tracking_and_drops_the_window() {
+        let mut t = tracker(20.0);
+        for i in 0..50 {
+            assert!(!t.add(&report(2.0 * i as f64, i as f64 * 0.1, [0.0; 3]), false));
+        }
+        let s = t.status();
+        assert_eq!(
+            (s.state.as_str(), s.received, s.elapsed_s),
+            ("collecting", 50, 4.9)
+        );
+        assert!(!t.add(&report(0.0, 5.0, [0.0; 3]), true));
+        let s = t.status();
+        assert_eq!((s.state.as_str(), s.received), ("paused", 0));
+        // After the session a new window starts at the next report.
+        assert!(!t.add(&report(0.0, 30.0, [0.0; 3]), false));
+        let s = t.status();
+        assert_eq!(
+            (s.state.as_str(), s.received, s.elapsed_s),
+            ("collecting", 1, 0.0)
+        );
+        // Time going backwards restarts the window too.
+        assert!(!t.add(&report(2.0, 31.0, [0.0; 3]), false));
+        assert!(!t.add(&report(4.0, 3.0, [0.0; 3]), false));
+        assert_eq!(t.status().received, 1);
+        t.add_lost(7);
+        assert_eq!(t.status().lost, 7);
+    }
+}
