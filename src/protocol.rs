@@ -546,18 +546,16 @@ pub struct TrackingStatus {
 
 /// A hard-iron update proposed by background tracking (`STATUS`
 /// `calibration.proposal`, `CAL` `proposed` and `proposal_accepted`). Only
-/// the offset changes; the running soft-iron matrix stays.
+/// the horizontal offset changes; the running soft-iron matrix and vertical
+/// offset stay.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct CalProposal {
     /// The proposed hard-iron offset, body frame, microtesla.
     pub offset_ut: [f64; 3],
     /// The running calibration's offset it would replace.
     pub running_offset_ut: [f64; 3],
-    /// Length of the difference, microtesla.
+    /// Length of the horizontal difference, microtesla.
     pub change_ut: f64,
-    /// Whether the fit observed the vertical offset (the boat heeled
-    /// enough); else the vertical component is the running one.
-    pub z_estimated: bool,
     /// The profile that accepting it updates.
     pub profile: String,
     /// When the window that found it ended, RFC 3339, and its age, seconds.

@@ -1980,7 +1980,6 @@ mod tests {
             offset_ut: [16.0, -11.0, 5.0],
             running_offset_ut: [12.0, -8.0, 5.0],
             change_ut: 5.0,
-            z_estimated: false,
             field_ut: Some(49.2),
             fit: CalFit {
                 kind: "level".into(),

@@ -2,10 +2,15 @@
 //! calibration session runs, a level session collects each report's raw
 //! field and tilt (as a person's session does) for `track_window_s` of
 //! sample time; the window is then judged by the same gates as a session a
-//! person stops. An accepted window's hard-iron offset (only the offset: the
-//! soft iron stays as committed) is compared with the running calibration's;
-//! a change larger than `track_min_change_ut` becomes a proposal that waits
-//! for `calibrate accept_proposal`. Then the next window starts.
+//! person stops. An accepted window's horizontal hard-iron offset is
+//! compared with the running calibration's; a change larger than
+//! `track_min_change_ut` becomes a proposal that waits for `calibrate
+//! accept_proposal`. Then the next window starts.
+//!
+//! Only the horizontal offset is tracked: the soft iron stays as committed,
+//! and so does the vertical offset, which a level turn barely observes (in
+//! a seaway of a few degrees the fit's vertical estimate scatters by about
+//! a microtesla from window to window: tracking it would propose noise).
 //!
 //! Owns: the current window, the counters of judged windows with the last
 //! refusal, and the proposal.
@@ -41,10 +46,8 @@ pub struct Proposal {
     pub offset_ut: [f64; 3],
     /// The running offset it was compared with.
     pub running_offset_ut: [f64; 3],
-    /// Length of `offset_ut - running_offset_ut`.
+    /// Length of `offset_ut - running_offset_ut` (horizontal).
     pub change_ut: f64,
-    /// Whether the vertical offset was observed (else it is the running one).
-    pub z_estimated: bool,
     /// Mean total field of the window's samples through the running soft
     /// iron and the proposed offset, microtesla.
     pub field_ut: Option<f64>,
@@ -62,7 +65,6 @@ impl Proposal {
             offset_ut: self.offset_ut.map(r4),
             running_offset_ut: self.running_offset_ut.map(r4),
             change_ut: r4(self.change_ut),
-            z_estimated: self.z_estimated,
             profile: profile.to_string(),
             when: self.when.clone(),
             age_s,
@@ -86,32 +88,16 @@ pub enum Outcome {
 }
 
 /// The offset an accepted level fit proposes against the running one: the
-/// fitted horizontal components, the fitted vertical one only when the fit
-/// observed it (else the running one), and the length of the change. `None`
-/// for fits that are not level fits.
-pub fn proposed_offset(
-    r: &CalResult,
-    running_offset_ut: [f64; 3],
-) -> Option<([f64; 3], f64, bool)> {
+/// fitted horizontal components with the running vertical one, and the
+/// length of the change. `None` for fits that are not level fits.
+pub fn proposed_offset(r: &CalResult, running_offset_ut: [f64; 3]) -> Option<([f64; 3], f64)> {
     let Fitted::Level(f) = &r.fit else {
         return None;
     };
     let fitted = f.calibration.offset_ut;
-    let z_estimated = f.offset_z_estimated;
-    let offset = [
-        fitted[0],
-        fitted[1],
-        if z_estimated {
-            fitted[2]
-        } else {
-            running_offset_ut[2]
-        },
-    ];
-    let change = (0..3)
-        .map(|i| (offset[i] - running_offset_ut[i]).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    Some((offset, change, z_estimated))
+    let offset = [fitted[0], fitted[1], running_offset_ut[2]];
+    let change = (offset[0] - running_offset_ut[0]).hypot(offset[1] - running_offset_ut[1]);
+    Some((offset, change))
 }
 
 struct Window {
@@ -259,8 +245,7 @@ impl Tracker {
             return self.refuse(NO_RUNNING_CALIBRATION.to_string());
         };
         let running_offset_ut: [f64; 3] = running.offset_ut.into();
-        let Some((offset_ut, change_ut, z_estimated)) = proposed_offset(&r, running_offset_ut)
-        else {
+        let Some((offset_ut, change_ut)) = proposed_offset(&r, running_offset_ut) else {
             return self.refuse(format!("a {} fit is not a level fit", r.mode));
         };
         self.accepted += 1;
@@ -279,7 +264,6 @@ impl Tracker {
             offset_ut,
             running_offset_ut,
             change_ut,
-            z_estimated,
             field_ut: mean_field_ut(&cal.raw_points(), running, offset_ut),
             fit,
             when,
@@ -476,25 +460,25 @@ mod tests {
 
     #[test]
     fn a_moved_offset_is_proposed_with_its_horizontal_change_only() {
-        // The platform's hard iron moved by (3, -4) uT horizontally; the
-        // running calibration has the old one, with a vertical 5 uT that a
-        // level turn cannot see.
+        // The platform's hard iron moved by (3, -4) uT horizontally and
+        // 2 uT vertically; the running calibration has the old one. The
+        // vertical change is not tracked.
         let mut t = tracker(20.0);
         let run = running([12.0, -8.0, 5.0]);
         // 20 s at 10 Hz: the report at 20.0 s ends the window (201 reports).
-        assert_eq!(feed_turn(&mut t, 100.0, [15.0, -12.0, 5.0]), 201);
+        assert_eq!(feed_turn(&mut t, 100.0, [15.0, -12.0, 7.0]), 201);
         let Outcome::Proposed(p) = judge_window(&mut t, &run) else {
             panic!("no proposal: {:?}", t.status());
         };
         assert!((p.offset_ut[0] - 15.0).abs() < 1e-6, "{p:?}");
         assert!((p.offset_ut[1] + 12.0).abs() < 1e-6, "{p:?}");
-        assert!(!p.z_estimated);
         assert_eq!(p.offset_ut[2], 5.0);
         assert_eq!(p.running_offset_ut, [12.0, -8.0, 5.0]);
         // hypot(3, 4) = 5.
         assert!((p.change_ut - 5.0).abs() < 1e-6, "{}", p.change_ut);
-        // |field| through the proposed offset = hypot(19.96, 45.0) = 49.23.
-        assert!((p.field_ut.unwrap() - 49.228).abs() < 0.01, "{p:?}");
+        // |field| through the proposed offset (2 uT short vertically) =
+        // hypot(19.96, 47.0) = 51.063.
+        assert!((p.field_ut.unwrap() - 51.063).abs() < 0.01, "{p:?}");
         assert_eq!(p.fit.kind, "level");
         assert!(p.fit.offset_ut.is_none() && p.fit.matrix.is_none());
         assert!((p.fit.field_ut.unwrap() - H_UT).abs() < 1e-3);
