@@ -358,13 +358,15 @@ fn a_moved_hard_iron_is_proposed_and_applied_only_when_an_administrator_accepts(
     let file = store::load_calibration_file(&path).unwrap();
     assert_eq!(file.active.as_deref(), Some("boat"));
     let p = &file.profiles["boat"];
-    for i in 0..3 {
-        assert!(
-            (p.offset_ut[i] - accepted[i]).abs() < 1e-3,
-            "{:?}",
-            p.offset_ut
-        );
-    }
+    // The published offset is rounded to 0.0001 uT.
+    assert!(
+        p.offset_ut
+            .iter()
+            .zip(&accepted)
+            .all(|(s, a)| (s - a).abs() < 1e-3),
+        "stored {:?}, accepted {accepted:?}",
+        p.offset_ut
+    );
     assert_eq!(
         (p.matrix, p.mode, p.dip_deg),
         (old.matrix, old.mode, old.dip_deg)

@@ -84,7 +84,7 @@ pub enum Outcome {
     Unchanged { change_ut: f64, withdrawn: bool },
     /// Accepted with a larger change: the new proposal (it replaces any
     /// waiting one).
-    Proposed(Proposal),
+    Proposed(Box<Proposal>),
 }
 
 /// The offset an accepted level fit proposes against the running one: the
@@ -270,7 +270,7 @@ impl Tracker {
         };
         self.proposals += 1;
         self.proposal = Some(proposal.clone());
-        Outcome::Proposed(proposal)
+        Outcome::Proposed(Box::new(proposal))
     }
 
     fn refuse(&mut self, reason: String) -> Outcome {
@@ -488,7 +488,7 @@ mod tests {
             (1, 1, 0, 1)
         );
         assert_eq!(s.state, "waiting");
-        assert_eq!(t.proposal(), Some(&p));
+        assert_eq!(t.proposal(), Some(&*p));
         let c = p.to_protocol("default", Some(3.0));
         assert_eq!(c.change_ut, 5.0);
         assert_eq!(c.profile, "default");
