@@ -228,7 +228,7 @@ mod tests {
         sim.insert("publish_truth".into(), toml::Value::Boolean(true));
         cfg.sim = Some(sim);
         cfg.declination.fixed_deg = Some(-0.9);
-        let b = build(&cfg).unwrap();
+        let b = build(&cfg).unwrap(); // ok: test
         assert!(b.publish_truth);
         let (mut src, cc) = (b.source, b.compass);
         let mut compass = Compass::new(cc);
@@ -236,7 +236,7 @@ mod tests {
         assert_eq!(out.len(), 300);
         let mut worst = 0.0f64;
         for (att, truth) in out.iter().skip(20) {
-            let truth = truth.expect("truth each cycle");
+            let truth = truth.expect("truth each cycle"); // ok: test
             worst = worst.max(Compass::heading_error(att.mheading_deg, truth.mheading_deg).abs());
         }
         // Seed error figures, default scenario: within a couple of degrees

@@ -1459,7 +1459,7 @@ mod tests {
             gates: Some(t),
             ..CalibrationConfig::default()
         };
-        let g = gates(&cfg).unwrap();
+        let g = gates(&cfg).unwrap(); // ok: test
         assert_eq!(g.max_turn_rate_deg_s, 45.0);
         assert_eq!(g.min_points_level, 50);
         assert_eq!(g.field_range_ut, [20.0, 80.0]);
@@ -1548,11 +1548,11 @@ mod tests {
 
     #[test]
     fn ages_come_from_rfc3339_times() {
-        let a = age_s("2000-01-01T00:00:00Z").unwrap();
+        let a = age_s("2000-01-01T00:00:00Z").unwrap(); // ok: test
         assert!(a > 25.0 * 365.0 * 86400.0, "{a}");
         assert_eq!(age_s("yesterday"), None);
         let now = now_rfc3339();
-        assert!(age_s(&now).unwrap() < 5.0, "{now}");
+        assert!(age_s(&now).unwrap() < 5.0, "{now}"); // ok: test
         assert!(now.ends_with('Z') && !now.contains('.'), "{now}");
     }
 }

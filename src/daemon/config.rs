@@ -1026,7 +1026,7 @@ mod tests {
 
     #[test]
     fn embedded_config_is_valid_and_runs_as_a_user() {
-        let l = load_validated(ConfigSource::embedded(), &[]).unwrap();
+        let l = load_validated(ConfigSource::embedded(), &[]).unwrap(); // ok: test
         assert_eq!(l.config.socket.path, PathBuf::from("/tmp/compassd.sock"));
         assert_eq!(l.config.nmea.tcp.listen, "127.0.0.1:10110");
         assert_eq!(l.config.sensors.backend, "sim");
@@ -1038,7 +1038,7 @@ mod tests {
 
     #[test]
     fn defaults_apply_to_an_empty_file() {
-        let l = load_validated(src(""), &[]).unwrap();
+        let l = load_validated(src(""), &[]).unwrap(); // ok: test
         let c = l.config;
         assert_eq!(c.socket.max_clients, 64);
         assert_eq!(c.socket.max_line_bytes, 4096);
@@ -1090,7 +1090,7 @@ mod tests {
             "sim.publish_truth=true".to_string(),
             "nmea.talker=\"HE\"".to_string(),
         ];
-        let l = load_validated(src(""), &sets).unwrap();
+        let l = load_validated(src(""), &sets).unwrap(); // ok: test
         assert_eq!(l.config.socket.path, PathBuf::from("/tmp/c.sock"));
         assert_eq!(l.config.declination.fixed_deg, Some(-12.5));
         assert_eq!(l.config.nmea.tcp.listen, "127.0.0.1:0");
@@ -1101,7 +1101,7 @@ mod tests {
 
     #[test]
     fn override_that_parses_as_a_number_falls_back_to_a_string() {
-        let l = load(src(""), &["daemon.log=1".to_string()]).unwrap();
+        let l = load(src(""), &["daemon.log=1".to_string()]).unwrap(); // ok: test
         assert_eq!(l.config.daemon.log, "1");
     }
 
@@ -1153,7 +1153,7 @@ damping_s = -1
 [nmea]
 talker = \"hc\"
 ";
-        let l = load(src(text), &["sensors.backend=ouija".to_string()]).unwrap();
+        let l = load(src(text), &["sensors.backend=ouija".to_string()]).unwrap(); // ok: test
         let lines: Vec<String> = l.problems().iter().map(|p| p.to_string()).collect();
         assert_eq!(lines.len(), 6, "{lines:#?}");
         assert_eq!(
@@ -1190,7 +1190,7 @@ talker = \"hc\"
             "nmea.rate_hz.hdg=10".to_string(),
             "nmea.rate_hz.xdr=10".to_string(),
         ];
-        let l = load(src(""), &sets).unwrap();
+        let l = load(src(""), &sets).unwrap(); // ok: test
         let p = l.problems();
         assert_eq!(p.len(), 1, "{p:?}");
         assert_eq!(p[0].key, "nmea.rate_hz");
@@ -1206,14 +1206,14 @@ talker = \"hc\"
 
     #[test]
     fn offset_refresh_forms() {
-        let l = load(src("[core]\noffset_refresh = { every_n = 10 }\n"), &[]).unwrap();
+        let l = load(src("[core]\noffset_refresh = { every_n = 10 }\n"), &[]).unwrap(); // ok: test
         assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EveryN(10));
-        let l = load(src("[core]\noffset_refresh = { every_s = 2.5 }\n"), &[]).unwrap();
+        let l = load(src("[core]\noffset_refresh = { every_s = 2.5 }\n"), &[]).unwrap(); // ok: test
         assert_eq!(
             l.config.core.offset_refresh.schedule(),
             OffsetSchedule::EverySeconds(2.5)
         );
-        let l = load(src("[core]\noffset_refresh = \"every_sample\"\n"), &[]).unwrap();
+        let l = load(src("[core]\noffset_refresh = \"every_sample\"\n"), &[]).unwrap(); // ok: test
         assert_eq!(l.config.core.offset_refresh, OffsetRefresh::EverySample);
         let e = load(src("[core]\noffset_refresh = \"weekly\"\n"), &[]).unwrap_err();
         assert!(

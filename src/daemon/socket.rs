@@ -588,7 +588,7 @@ mod tests {
         assert!(!is_admin(&user, Some(4242)));
         // Supplementary groups of this very process.
         let me = std::process::id() as i32;
-        let status = std::fs::read_to_string(format!("/proc/{me}/status")).unwrap();
+        let status = std::fs::read_to_string(format!("/proc/{me}/status")).unwrap(); // ok: test
         let groups = supplementary_groups(&status);
         let other = PeerCred {
             uid: 1000,
@@ -603,8 +603,8 @@ mod tests {
 
     #[test]
     fn groups_resolve_by_name_and_number() {
-        assert_eq!(group_gid("root").unwrap(), Some(0));
-        assert_eq!(group_gid("no-such-group-xyz").unwrap(), None);
-        assert_eq!(group_gid("4321").unwrap(), Some(4321));
+        assert_eq!(group_gid("root").unwrap(), Some(0)); // ok: test
+        assert_eq!(group_gid("no-such-group-xyz").unwrap(), None); // ok: test
+        assert_eq!(group_gid("4321").unwrap(), Some(4321)); // ok: test
     }
 }
