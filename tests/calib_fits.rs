@@ -528,6 +528,329 @@ fn degenerate_inputs_are_errors_not_panics() {
     ));
 }
 
+// ---------------------------------------------------------------- tilt-aided 3-D
+
+/// A boat's turn in a seaway: one full turn over `n` samples, pitch and roll
+/// oscillating +-`amp_deg` at incommensurate rates (attitudes, not raw
+/// readings): (heading, pitch, roll).
+fn seaway_turn(n: usize, amp_deg: f64) -> Vec<(f64, f64, f64)> {
+    (0..n)
+        .map(|i| {
+            let t = i as f64;
+            let h = 360.0 * t / n as f64;
+            let pitch = amp_deg * (t * std::f64::consts::TAU / 37.0).sin();
+            let roll = amp_deg * (t * std::f64::consts::TAU / 29.0 + 1.0).sin();
+            (h, pitch, roll)
+        })
+        .collect()
+}
+
+#[test]
+fn tilt3d_recovers_offset_and_soft_iron_exactly_from_15_degrees() {
+    let (b, s) = (hard_iron(), soft_iron_3d());
+    let att = seaway_turn(720, 15.0);
+    let raws: Vec<[f64; 3]> = att
+        .iter()
+        .map(|&(h, p, r)| raw(&b, &s, body_field(h, p, r)))
+        .collect();
+    let tilts: Vec<(f64, f64)> = att.iter().map(|&(_, p, r)| (p, r)).collect();
+    let mut f = fit_tilt3d(&raws, &tilts).unwrap();
+    for k in 0..3 {
+        assert!(
+            rel(f.calibration.offset_ut[k], b[k]) < 1e-8,
+            "{:?}",
+            f.calibration
+        );
+    }
+    // Natural scale: det W = 1, field = F det(S)^(1/3), as the ellipsoid.
+    let det_s = s.determinant();
+    let w_inv = s.try_inverse().unwrap();
+    assert!(max_abs_diff3(&f.calibration.matrix3(), &(w_inv * det_s.cbrt())) < 1e-8);
+    assert!(rel(f.natural_field_ut, F_UT * det_s.cbrt()) < 1e-8);
+    assert!((f.dip_deg - DIP_DEG).abs() < 1e-8, "{}", f.dip_deg);
+    assert!(f.rms_residual_ut < 1e-8 * F_UT && f.rejected == 0, "{f:?}");
+    // Two sinusoids of 15 degrees over whole periods (almost): std 15/sqrt 2.
+    assert!((f.pitch_std_deg - 15.0 / 2f64.sqrt()).abs() < 0.05);
+    assert!((f.roll_std_deg - 15.0 / 2f64.sqrt()).abs() < 0.05);
+    // Well conditioned where the ellipsoid through the same cap is not.
+    let e = fit_ellipsoid(&raws).unwrap();
+    assert!(f.condition_number < 100.0, "{}", f.condition_number);
+    assert!(
+        e.condition_number > 5.0 * f.condition_number,
+        "{} vs {}",
+        e.condition_number,
+        f.condition_number
+    );
+    // Scaled to the known field: W = S^-1, H and Z those of the field.
+    f.scale_to(F_UT).unwrap();
+    assert!(max_abs_diff3(&f.calibration.matrix3(), &w_inv) < 1e-8);
+    assert!(rel(f.horizontal_field_ut, F_UT * DIP_DEG.to_radians().cos()) < 1e-8);
+    assert!(rel(f.vertical_field_ut, F_UT * DIP_DEG.to_radians().sin()) < 1e-8);
+    // Headings of the corrected, levelled samples are exact.
+    let level = level_points(&raws, &tilts, &f.calibration).unwrap();
+    for (v, &(h, _, _)) in level.iter().zip(&att) {
+        assert!(heading_error(v[0], v[1], h).abs() < 1e-7);
+    }
+    // The residuals of a sample are its distance from the fitted field.
+    let (p, r) = tilts[5];
+    let (rh, rz) = f.residuals_ut(raws[5], p, r);
+    assert!(rh.abs() < 1e-8 && rz.abs() < 1e-8);
+    assert!(f.scale_to(0.0).is_err());
+}
+
+/// Residuals of one sample as written here (independently of the library):
+/// radial `|W (h - b)| - F` and along the dip `F (dip_i - dip)`, with the
+/// parameters [b (3), W00, W11, W22, W01, W02, W12, dip (rad)] and F fixed.
+fn tilt3d_residuals(p: &[f64], h: [f64; 3], pitch: f64, roll: f64) -> [f64; 2] {
+    let b = Vector3::new(p[0], p[1], p[2]);
+    let w = Matrix3::new(p[3], p[6], p[7], p[6], p[4], p[8], p[7], p[8], p[5]);
+    let m = w * (Vector3::from(h) - b);
+    let level = Rotation3::from_axis_angle(&Vector3::y_axis(), pitch.to_radians())
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), roll.to_radians())
+        * m;
+    let dip_i = level[2].atan2(level[0].hypot(level[1]));
+    [m.norm() - F_UT, F_UT * (dip_i - p[9])]
+}
+
+#[test]
+fn tilt3d_with_noise_is_within_the_noise_bound() {
+    // Field noise sigma_m per axis on the raw readings and tilt noise tau per
+    // axis on the tilt the fit is given. A tilt error rotates the levelled
+    // sample: no radial error, F tau along the dip. Standard errors from
+    // the Jacobian of the residuals written above at the truth (central
+    // differences): cov = (J^T diag(1/s^2) J)^-1 with s = sigma_m radially
+    // and sqrt(sigma_m^2 + (F tau)^2) along the dip. Tolerance: 5 standard
+    // errors, S's largest stretch (1.15) included.
+    let (sigma_m, tau_deg) = (0.05, 0.1);
+    let (b, s) = (hard_iron(), soft_iron_3d());
+    let w = s.try_inverse().unwrap();
+    let att = seaway_turn(2000, 15.0);
+    let mut rng = SmallRng::seed_from_u64(11);
+    let tilt_noise = Normal::new(0.0, tau_deg).unwrap();
+    let exact: Vec<[f64; 3]> = att
+        .iter()
+        .map(|&(h, p, r)| raw(&b, &s, body_field(h, p, r)))
+        .collect();
+    let raws: Vec<[f64; 3]> = exact
+        .iter()
+        .map(|h| add_noise(*h, sigma_m, &mut rng))
+        .collect();
+    let tilts: Vec<(f64, f64)> = att
+        .iter()
+        .map(|&(_, p, r)| {
+            (
+                p + tilt_noise.sample(&mut rng),
+                r + tilt_noise.sample(&mut rng),
+            )
+        })
+        .collect();
+    let opts = Tilt3dOptions {
+        tilt_sigma_deg: tau_deg,
+        field_noise_fraction: sigma_m / F_UT,
+        ..Tilt3dOptions::default()
+    };
+    let mut f = fit_tilt3d_with(&raws, &tilts, &opts).unwrap();
+    f.scale_to(F_UT).unwrap();
+
+    let truth = [
+        b[0],
+        b[1],
+        b[2],
+        w[(0, 0)],
+        w[(1, 1)],
+        w[(2, 2)],
+        w[(0, 1)],
+        w[(0, 2)],
+        w[(1, 2)],
+        DIP_DEG.to_radians(),
+    ];
+    let s_dip = sigma_m.hypot(F_UT * tau_deg.to_radians());
+    let mut info = nalgebra::DMatrix::<f64>::zeros(10, 10);
+    for (h, &(_, p, r)) in exact.iter().zip(&att) {
+        let mut rows = [[0.0; 10]; 2];
+        for k in 0..10 {
+            let dk = 1e-6 * truth[k].abs().max(1e-3);
+            let (mut up, mut dn) = (truth, truth);
+            up[k] += dk;
+            dn[k] -= dk;
+            let (ru, rd) = (
+                tilt3d_residuals(&up, *h, p, r),
+                tilt3d_residuals(&dn, *h, p, r),
+            );
+            rows[0][k] = (ru[0] - rd[0]) / (2.0 * dk) / sigma_m;
+            rows[1][k] = (ru[1] - rd[1]) / (2.0 * dk) / s_dip;
+        }
+        for row in rows {
+            for i in 0..10 {
+                for k in 0..10 {
+                    info[(i, k)] += row[i] * row[k];
+                }
+            }
+        }
+    }
+    let cov = info.try_inverse().unwrap();
+    let se = |k: usize| 1.15 * cov[(k, k)].sqrt();
+    let c = &f.calibration;
+    let got = [
+        c.offset_ut[0],
+        c.offset_ut[1],
+        c.offset_ut[2],
+        c.matrix[0][0],
+        c.matrix[1][1],
+        c.matrix[2][2],
+        c.matrix[0][1],
+        c.matrix[0][2],
+        c.matrix[1][2],
+        f.dip_deg.to_radians(),
+    ];
+    for k in 0..10 {
+        assert!(
+            (got[k] - truth[k]).abs() < 5.0 * se(k),
+            "parameter {k}: {} vs {} (standard error {})",
+            got[k],
+            truth[k],
+            se(k)
+        );
+    }
+    // The bound is a real one: the offsets are known to a few hundredths of
+    // a microtesla, W to a few 1e-4.
+    assert!(se(2) < 0.05 && se(7) < 1e-3, "{} {}", se(2), se(7));
+    assert_eq!(f.rejected, 0, "Gaussian noise is not an outlier");
+    // The residuals are the noise: radial sigma_m (W shrinks or stretches
+    // it by up to 10 %), along the dip sigma_m and the tilt noise.
+    assert!((f.rms_radial_ut / sigma_m - 1.0).abs() < 0.15, "{f:?}");
+    assert!((f.rms_along_dip_ut / s_dip - 1.0).abs() < 0.15, "{f:?}");
+}
+
+#[test]
+fn tilt3d_rejects_spikes() {
+    let (b, s) = (hard_iron(), soft_iron_3d());
+    let att = seaway_turn(1000, 15.0);
+    let mut rng = SmallRng::seed_from_u64(12);
+    let mut raws: Vec<[f64; 3]> = att
+        .iter()
+        .map(|&(h, p, r)| add_noise(raw(&b, &s, body_field(h, p, r)), 0.05, &mut rng))
+        .collect();
+    let tilts: Vec<(f64, f64)> = att.iter().map(|&(_, p, r)| (p, r)).collect();
+    // 4 % spikes of 5-20 uT on one axis.
+    let mut spiked = 0;
+    for i in (0..raws.len()).step_by(25) {
+        let k = rng.gen_range(0..3);
+        raws[i][k] += rng.gen_range(5.0..20.0) * if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+        spiked += 1;
+    }
+    let f = fit_tilt3d(&raws, &tilts).unwrap();
+    assert_eq!(f.rejected, spiked, "{f:?}");
+    assert_eq!(f.points, raws.len() - spiked);
+    for k in 0..3 {
+        assert!(
+            (f.calibration.offset_ut[k] - b[k]).abs() < 0.05,
+            "{:?}",
+            f.calibration
+        );
+    }
+    // Without rejection the spikes pull the offset by tenths of a microtesla.
+    let opts = Tilt3dOptions {
+        outliers: OutlierOptions::NONE,
+        ..Tilt3dOptions::default()
+    };
+    let g = fit_tilt3d_with(&raws, &tilts, &opts).unwrap();
+    assert_eq!(g.rejected, 0);
+    let worst = (0..3)
+        .map(|k| (g.calibration.offset_ut[k] - b[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(worst > 0.1, "{worst}");
+}
+
+#[test]
+fn tilt3d_needs_tilt_that_varies() {
+    // A steady 5 degree list through a full turn: the vertical offset and
+    // the vertical rows of W are not observable (a level turn in a tilted
+    // frame): the fit says so in its conditioning, and the session refuses
+    // it for the tilt spread and the conditioning.
+    let (b, s) = (hard_iron(), soft_iron_3d());
+    let att: Vec<(f64, f64, f64)> = (0..400).map(|i| (i as f64 * 0.9, 0.0, 5.0)).collect();
+    let raws: Vec<[f64; 3]> = att
+        .iter()
+        .map(|&(h, p, r)| raw(&b, &s, body_field(h, p, r)))
+        .collect();
+    let tilts: Vec<(f64, f64)> = att.iter().map(|&(_, p, r)| (p, r)).collect();
+    if let Ok(f) = fit_tilt3d(&raws, &tilts) {
+        assert!(f.condition_number > 1e3, "{f:?}");
+    }
+    let mut session = CalSession::new(CalMode::ThreeD, Gates::default(), Some(F_UT));
+    for (i, (h, &(_, p, r))) in raws.iter().zip(&att).enumerate() {
+        session
+            .add_sample(*h, p, r, f64::NAN, i as f64 * 0.2)
+            .unwrap();
+    }
+    let refusal = session.finish().unwrap_err();
+    let text = refusal.to_string();
+    assert!(
+        refusal.reasons.iter().any(|r| matches!(
+            r,
+            Reason::TooLittleTilt { pitch_std_deg, roll_std_deg, min_deg }
+                if *pitch_std_deg == 0.0 && *roll_std_deg < 1e-9 && *min_deg == 3.0
+        )),
+        "{text}"
+    );
+    assert!(
+        text.contains("too little tilt: pitch spread 0.0 deg, roll spread 0.0 deg"),
+        "{text}"
+    );
+    // The same turn in a +-15 degree seaway is accepted, as a tilt-aided
+    // fit, and scaled to the expected field.
+    let att = seaway_turn(720, 15.0);
+    let mut session = CalSession::new(CalMode::ThreeD, Gates::default(), Some(F_UT));
+    for (i, &(h, p, r)) in att.iter().enumerate() {
+        session
+            .add_sample(
+                raw(&b, &s, body_field(h, p, r)),
+                p,
+                r,
+                f64::NAN,
+                i as f64 * 0.2,
+            )
+            .unwrap();
+    }
+    let res = session.finish().unwrap();
+    assert!(matches!(res.fit, Fitted::Tilt3d(_)), "{res:?}");
+    let w = res.iron.unwrap().matrix3();
+    assert!(max_abs_diff3(&w, &s.try_inverse().unwrap()) < 1e-8);
+    assert_eq!(res.quality.heading_coverage_deg, Some(360.0));
+}
+
+#[test]
+fn tilt3d_inputs_are_checked() {
+    let att = seaway_turn(50, 15.0);
+    let raws: Vec<[f64; 3]> = att
+        .iter()
+        .map(|&(h, p, r)| raw(&hard_iron(), &Matrix3::identity(), body_field(h, p, r)))
+        .collect();
+    let mut tilts: Vec<(f64, f64)> = att.iter().map(|&(_, p, r)| (p, r)).collect();
+    assert!(matches!(
+        fit_tilt3d(&raws, &tilts[..49]),
+        Err(FitError::LengthMismatch { .. })
+    ));
+    assert!(matches!(
+        fit_tilt3d(&raws[..11], &tilts[..11]),
+        Err(FitError::TooFewPoints { needed: 12, .. })
+    ));
+    let opts = Tilt3dOptions {
+        tilt_sigma_deg: -1.0,
+        ..Tilt3dOptions::default()
+    };
+    assert!(matches!(
+        fit_tilt3d_with(&raws, &tilts, &opts),
+        Err(FitError::InvalidParameter { .. })
+    ));
+    tilts[7].1 = f64::NAN;
+    assert!(matches!(
+        fit_tilt3d(&raws, &tilts),
+        Err(FitError::NonFinite { index: 7, .. })
+    ));
+}
+
 // ---------------------------------------------------------------- quick procedures
 
 #[test]

@@ -31,9 +31,14 @@
 //!   Turning in a small seaway (3 deg roll, 1.5 deg pitch) lets the fit
 //!   estimate it; what remains at 15 degrees is the soft iron's coupling of
 //!   the vertical field, which a level model cannot hold.
-//! - +-15 degrees of tilt shows the 3-D fit a cap of the sphere only; the
-//!   gates refuse it (coverage, conditioning), and forced through, its
-//!   vertical offset is off by about a microtesla.
+//! - +-15 degrees of tilt shows a 3-D fit a cap of the sphere only. With the
+//!   tilt known (as the daemon has it) the session uses the tilt-aided fit,
+//!   which the gates accept (heading coverage, pitch and roll spread, its
+//!   own conditioning) and which meets the target on the tilted turn. Turn
+//!   compensation off biases it by the apparent heel, as in level mode.
+//!   Without the tilt (a recording without it) the plain ellipsoid is
+//!   refused (coverage, conditioning), and forced through it misses the
+//!   target.
 
 use compassd::acquisition::{feed, SensorSource, Truth};
 use compassd::calib::{
@@ -157,17 +162,27 @@ fn expected_field() -> (f64, f64) {
 /// A session fed with every report after the start-up, as the daemon feeds
 /// it: raw body field, the core's pitch and roll, the heading it shows.
 fn calibrate(mode: CalMode, gates: Gates, reports: &Reports) -> Result<CalResult, Refusal> {
+    calibrate_with(mode, gates, reports, true)
+}
+
+/// As [`calibrate`]; `with_tilt = false` feeds no tilt (an offline recording
+/// without it), which in 3-D mode means the plain ellipsoid fit.
+fn calibrate_with(
+    mode: CalMode,
+    gates: Gates,
+    reports: &Reports,
+    with_tilt: bool,
+) -> Result<CalResult, Refusal> {
     let (total_ut, dip_deg) = expected_field();
     let mut s = CalSession::new(mode, gates, Some(total_ut)).with_expected_dip_deg(dip_deg);
     for (a, _) in reports.iter().filter(|(a, _)| a.t_s >= SKIP_S) {
-        s.add_sample(
-            a.raw_body_ut,
-            a.pitch_deg,
-            a.roll_deg,
-            a.mheading_deg,
-            a.t_s,
-        )
-        .unwrap();
+        let (pitch, roll) = if with_tilt {
+            (a.pitch_deg, a.roll_deg)
+        } else {
+            (f64::NAN, f64::NAN)
+        };
+        s.add_sample(a.raw_body_ut, pitch, roll, a.mheading_deg, a.t_s)
+            .unwrap();
     }
     s.finish()
 }
@@ -350,14 +365,17 @@ fn calibration_on_the_simulator_against_truth() {
         &[&uncalibrated(true), &uncalibrated(false)],
     );
     let three_as_is = calibrate(CalMode::ThreeD, Gates::default(), &tilted[0]);
-    let three_gated = calibrate(CalMode::ThreeD, Gates::default(), &tilted[1]);
+    let (tilt3d_res, tilt3d_cal) = accepted(&three_as_is, "3d, tilt-aided, as configured");
+    let three_off = calibrate(CalMode::ThreeD, Gates::default(), &tilted[1]);
+    let three_gated = calibrate_with(CalMode::ThreeD, Gates::default(), &tilted[0], false);
     let relaxed = Gates {
         min_sphere_coverage: 0.0,
         max_condition_number: f64::INFINITY,
         ..Gates::default()
     };
-    let three = calibrate(CalMode::ThreeD, relaxed, &tilted[1]);
-    let (three_res, three_cal) = accepted(&three, "3d, gates relaxed");
+    let three = calibrate_with(CalMode::ThreeD, relaxed, &tilted[0], false);
+    let (three_res, three_cal) = accepted(&three, "3d, no tilt, gates relaxed");
+    let (off_res, off_cal) = accepted(&three_off, "3d, tilt-aided, turn compensation off");
 
     // Evaluation on fresh simulators: a level turn and the tilted turn.
     let level_eval = run_cores(
@@ -370,6 +388,8 @@ fn calibration_on_the_simulator_against_truth() {
             &with_iron(three_cal),
             &with_iron(sea2_cal),
             &with_iron(as_is_cal),
+            &with_iron(tilt3d_cal),
+            &with_iron(off_cal),
         ],
     );
     let tilted_eval = run_cores(
@@ -380,6 +400,8 @@ fn calibration_on_the_simulator_against_truth() {
             &with_iron(pass2_cal),
             &with_iron(three_cal),
             &with_iron(sea2_cal),
+            &with_iron(tilt3d_cal),
+            &with_iron(off_cal),
         ],
     );
     let level_true = heading_error(&level_eval[0]);
@@ -392,6 +414,10 @@ fn calibration_on_the_simulator_against_truth() {
     let level_sea2 = heading_error(&level_eval[4]);
     let level_as_is = heading_error(&level_eval[5]);
     let tilted_sea2 = heading_error(&tilted_eval[3]);
+    let level_tilt3d = heading_error(&level_eval[6]);
+    let tilted_tilt3d = heading_error(&tilted_eval[4]);
+    let level_off = heading_error(&level_eval[7]);
+    let tilted_off = heading_error(&tilted_eval[5]);
 
     let level_turn = "level turn";
     let tilted_turn = "turn, +-15 deg roll and pitch";
@@ -443,16 +469,44 @@ fn calibration_on_the_simulator_against_truth() {
         tilted_sea2,
         tilted_true,
     );
-    match &three_as_is {
-        Ok(_) => panic!("3d from +-15 deg accepted by the default gates"),
-        Err(e) => table.refused("3d, +-15 deg, uncalibrated core as configured", e),
-    }
+    table.accepted(
+        "3d, +-15 deg, tilt-aided, uncalibrated core as configured",
+        tilted_turn,
+        &tilt3d_res,
+        &tilt3d_cal,
+        tilted_tilt3d,
+        tilted_true,
+    );
+    table.accepted(
+        "3d, +-15 deg, tilt-aided, uncalibrated core as configured",
+        level_turn,
+        &tilt3d_res,
+        &tilt3d_cal,
+        level_tilt3d,
+        level_true,
+    );
+    table.accepted(
+        "3d, +-15 deg, tilt-aided, turn compensation off",
+        tilted_turn,
+        &off_res,
+        &off_cal,
+        tilted_off,
+        tilted_true,
+    );
+    table.accepted(
+        "3d, +-15 deg, tilt-aided, turn compensation off",
+        level_turn,
+        &off_res,
+        &off_cal,
+        level_off,
+        level_true,
+    );
     match &three_gated {
-        Ok(_) => panic!("3d from +-15 deg accepted by the default gates"),
-        Err(e) => table.refused("3d, +-15 deg, turn compensation off", e),
+        Ok(_) => panic!("3d from +-15 deg without tilt accepted by the default gates"),
+        Err(e) => table.refused("3d, +-15 deg, no tilt (ellipsoid)", e),
     }
     table.accepted(
-        "3d, +-15 deg, coverage and conditioning gates relaxed",
+        "3d, +-15 deg, no tilt (ellipsoid), coverage and conditioning gates relaxed",
         tilted_turn,
         &three_res,
         &three_cal,
@@ -460,7 +514,7 @@ fn calibration_on_the_simulator_against_truth() {
         tilted_true,
     );
     table.accepted(
-        "3d, +-15 deg, coverage and conditioning gates relaxed",
+        "3d, +-15 deg, no tilt (ellipsoid), coverage and conditioning gates relaxed",
         level_turn,
         &three_res,
         &three_cal,
@@ -476,6 +530,22 @@ fn calibration_on_the_simulator_against_truth() {
          evaluation: {} s on another seed, first {} s left out.",
         HARD_IRON_UT[2], RUN_S, RUN_S, SKIP_S
     );
+    if let Fitted::Tilt3d(f) = &tilt3d_res.fit {
+        println!(
+            "Tilt-aided 3d fit (as configured): condition number {:.1}, RMS residual \
+             {:.3} uT (radial {:.3}, along the dip {:.3}), {} outliers rejected, \
+             pitch / roll spread {:.1} / {:.1} deg, dip {:.2} deg, sphere coverage {:.0} %.",
+            f.condition_number,
+            f.rms_residual_ut,
+            f.rms_radial_ut,
+            f.rms_along_dip_ut,
+            f.rejected,
+            f.pitch_std_deg,
+            f.roll_std_deg,
+            f.dip_deg,
+            100.0 * tilt3d_res.quality.sphere_coverage.unwrap_or(0.0),
+        );
+    }
     println!("(runtime {:.1} s)", started.elapsed().as_secs_f64());
 
     // The true parameters: the rest of the error budget, under the target
@@ -543,8 +613,56 @@ fn calibration_on_the_simulator_against_truth() {
     );
     assert!(tilted_sea2.0 < tilted_pass2.0 / 3.0, "{tilted_sea2:?}");
 
-    // 6. +-15 degrees shows the 3-D fit a cap of the sphere: refused for
-    //    coverage and conditioning.
+    // 6. +-15 degrees of pitch and roll with the tilt known: the
+    //    tilt-aided fit, accepted by the default gates although it sees
+    //    only a third of the sphere, and at the target on the tilted turn.
+    let Fitted::Tilt3d(f) = &tilt3d_res.fit else {
+        panic!("3d with tilt known did not use the tilt-aided fit: {tilt3d_res:?}");
+    };
+    let q = &tilt3d_res.quality;
+    assert!(q.sphere_coverage.unwrap() < 0.5, "{q:?}");
+    assert!(
+        f.condition_number > 1.0 && f.condition_number < 100.0,
+        "{f:?}"
+    );
+    // Two sinusoids of 15 degrees: standard deviation 15 / sqrt(2).
+    let sd = 15.0 / 2f64.sqrt();
+    assert!(
+        (f.pitch_std_deg - sd).abs() < 0.3 && (f.roll_std_deg - sd).abs() < 0.3,
+        "{f:?}"
+    );
+    let (_, dip_deg) = expected_field();
+    assert!(
+        (f.dip_deg - dip_deg).abs() < 0.3,
+        "{} vs {dip_deg}",
+        f.dip_deg
+    );
+    assert!(f.rms_residual_ut < 0.15 && f.rejected == 0, "{f:?}");
+    // Scaled to the expected field on acceptance.
+    assert!((f.field_ut - expected_field().0).abs() < 1e-9, "{f:?}");
+    assert!(tilted_tilt3d.0 < 0.3, "target: {tilted_tilt3d:?}");
+    assert!(level_tilt3d.0 < 0.3, "{level_tilt3d:?}");
+    assert!(
+        (tilted_tilt3d.0 - tilted_true.0).abs() < 0.1,
+        "{tilted_tilt3d:?} vs {tilted_true:?}"
+    );
+    // The horizontal offset is close to the truth; the vertical offset and
+    // the matrix take up part of the sensor's systematic errors (tilt lag
+    // residue, tilt gain, bridge linearity), which on the same sensor
+    // helps the headings rather than hurting them.
+    let (db4, db4n, dw4) = parameter_error(CalMode::ThreeD, &tilt3d_cal);
+    assert!(db4[0].hypot(db4[1]) < 0.3, "{db4:?}");
+    assert!(db4n < 1.0 && dw4 < 0.03, "{db4n} {dw4}");
+
+    // 7. With turn compensation off, the apparent heel of the turn biases
+    //    the tilt, as in level mode: accepted (the gates cannot see a bias
+    //    the whole turn shares) and off by degrees.
+    let (db5, _, _) = parameter_error(CalMode::ThreeD, &off_cal);
+    assert!(db5[1] > 1.0, "{db5:?}");
+    assert!(tilted_off.0 > 1.0 && level_off.0 > 1.0, "{tilted_off:?}");
+
+    // 8. Without the tilt (a recording without it) the plain ellipsoid
+    //    sees a cap of the sphere: refused for coverage and conditioning.
     let e = three_gated.as_ref().unwrap_err();
     assert!(
         has(
@@ -561,19 +679,16 @@ fn calibration_on_the_simulator_against_truth() {
         "{e}"
     );
     assert_eq!(e.reasons.len(), 2, "{e}");
-    // As configured (no turn compensation while uncalibrated) the dip is
-    // consistent: only coverage and conditioning refuse it.
-    let e = three_as_is.as_ref().unwrap_err();
-    assert!(
-        !has(e, |r| matches!(r, Reason::DipInconsistent { .. })),
-        "{e}"
-    );
-    assert_eq!(e.reasons.len(), 2, "{e}");
     // Forced through, the fit is plausible but not the target: the cap
     // leaves a combination of offset and matrix weakly determined, and the
     // systematic errors (sensitivity drift with temperature, linearity)
     // pull it.
+    assert!(matches!(&three_res.fit, Fitted::Ellipsoid(_)));
     let (_, db3, dw3) = parameter_error(CalMode::ThreeD, &three_cal);
     assert!(db3 < 1.0 && dw3 < 0.05, "{db3} {dw3}");
     assert!(tilted_three.0 < 1.0, "{tilted_three:?}");
+    assert!(
+        tilted_three.0 > tilted_tilt3d.0 + 0.1,
+        "{tilted_three:?} vs {tilted_tilt3d:?}"
+    );
 }

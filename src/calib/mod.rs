@@ -22,6 +22,7 @@
 //! - [`circle`], [`ellipse`]: level 2-D fits (the seed's figures 10 and 12);
 //! - [`level`]: tilt-aware level fit, samples rotated to the horizontal;
 //! - [`sphere`], [`ellipsoid`]: 3-D fits with outlier rejection;
+//! - [`tilt3d`]: tilt-aided 3-D fit, for turns with moderate pitch and roll;
 //! - [`three`]: the seed's quick procedure, three known headings;
 //! - [`deviation`]: A..E from a compass swing;
 //! - [`quality`]: coverage, residual, field and conditioning figures, gates;
@@ -41,6 +42,7 @@ pub mod quality;
 pub mod session;
 pub mod sphere;
 pub mod three;
+pub mod tilt3d;
 
 use nalgebra::{Matrix2, Matrix3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
@@ -54,6 +56,7 @@ pub use quality::{evaluate, Fitted, Gates, Quality, Reason, Verdict};
 pub use session::{CalMode, CalResult, CalSession, Progress, Refusal};
 pub use sphere::{fit_sphere, fit_sphere_with, SphereFit};
 pub use three::{fit_three_headings, ThreeHeadingFit};
+pub use tilt3d::{fit_tilt3d, fit_tilt3d_with, Tilt3dFit, Tilt3dOptions, Tilt3dStart};
 
 /// Hard- and soft-iron calibration, applied to a raw body-frame field `h` as
 /// `m = W (h - b)`: `b` = `offset_ut` (hard iron), `W` = `matrix` (soft iron,

@@ -11,7 +11,15 @@
 //! the faces of an icosahedron, holding at least one corrected direction);
 //! RMS radial residual as a percentage of the field; the fitted field against
 //! the expected one; dip consistency when tilt is known; the fit's scaled
-//! condition number; the turn rate while sampling; outliers rejected.
+//! condition number; the turn rate while sampling; outliers rejected; the
+//! spread of pitch and roll for the tilt-aided 3-D fit.
+//!
+//! Coverage rules: level fits and the tilt-aided 3-D fit need heading
+//! coverage; the plain 3-D fits (sphere, ellipsoid) need sphere coverage.
+//! The tilt-aided fit sees a cap of the sphere by design (a boat rolling
+//! 15 degrees), so it needs instead a spread of pitch and of roll
+//! (`min_tilt_std_deg`), and its own Jacobian's conditioning decides whether
+//! that was enough.
 //!
 //! Which field is compared: level and three-heading fits see the horizontal
 //! field (`fitted_field_ut`, `expected_field_ut` and the range
@@ -27,7 +35,7 @@ use super::deviation::largest_gap_deg;
 use super::ellipsoid::norm3;
 use super::{
     heading_of_deg, level_points, wrap180, wrap360, DeviationFit, EllipsoidFit, FitError,
-    IronCalibration, LevelFit, LevelModel, SphereFit, ThreeHeadingFit,
+    IronCalibration, LevelFit, LevelModel, SphereFit, ThreeHeadingFit, Tilt3dFit,
 };
 
 /// The largest gap between consecutive headings: `gap_deg` from `from_deg`
@@ -206,6 +214,10 @@ pub struct Quality {
     pub rejected_outliers: usize,
     /// Deviation fit: RMS residual, degrees.
     pub rms_residual_deg: Option<f64>,
+    /// Tilt-aided 3-D fit: standard deviation of the pitch, degrees.
+    pub pitch_std_deg: Option<f64>,
+    /// Tilt-aided 3-D fit: standard deviation of the roll, degrees.
+    pub roll_std_deg: Option<f64>,
 }
 
 fn dip_stats(level: &[[f64; 3]]) -> (Option<f64>, Option<f64>) {
@@ -349,6 +361,33 @@ pub fn assess_ellipsoid(
     )
 }
 
+/// Quality of a tilt-aided 3-D fit (expected = total field): the 3-D
+/// figures (sphere coverage for information only), heading coverage and dip
+/// of the levelled samples, and the spread of pitch and roll.
+pub fn assess_tilt3d(
+    fit: &Tilt3dFit,
+    raw_body_ut: &[[f64; 3]],
+    tilt: &[(f64, f64)],
+    expected_ut: Option<f64>,
+    sectors: usize,
+) -> Quality {
+    let mut q = assess_3d(
+        &fit.calibration,
+        fit.natural_field_ut,
+        fit.residual_pct,
+        fit.condition_number,
+        fit.points,
+        fit.rejected,
+        raw_body_ut,
+        Some(tilt),
+        expected_ut,
+        sectors,
+    );
+    q.pitch_std_deg = Some(fit.pitch_std_deg);
+    q.roll_std_deg = Some(fit.roll_std_deg);
+    q
+}
+
 /// Quality of a three-heading fit (expected = horizontal field).
 pub fn assess_three(fit: &ThreeHeadingFit, expected_horizontal_ut: Option<f64>) -> Quality {
     Quality {
@@ -404,8 +443,13 @@ pub struct Gates {
     pub horizontal_field_range_ut: [f64; 2],
     /// Largest difference between fitted and expected field, percent.
     pub max_field_error_pct: f64,
-    /// 3-D fits: minimum fraction of the 20 sphere cells covered.
+    /// 3-D fits without tilt: minimum fraction of the 20 sphere cells
+    /// covered.
     pub min_sphere_coverage: f64,
+    /// Tilt-aided 3-D fit: minimum standard deviation of the pitch and of
+    /// the roll, degrees (instead of sphere coverage; heading coverage as
+    /// for level fits).
+    pub min_tilt_std_deg: f64,
     /// Largest scaled condition number.
     pub max_condition_number: f64,
     /// Soft-iron matrix diagonal range (after scaling to det 1).
@@ -413,7 +457,8 @@ pub struct Gates {
     /// Largest soft-iron off-diagonal (after scaling to det 1).
     pub max_soft_iron_off_diagonal: f64,
     /// Largest turn rate (90th percentile) while sampling, deg/s; not applied
-    /// to 3-D fits, which do not use the tilt sensor that turning disturbs.
+    /// to 3-D fits without tilt, which do not use the tilt sensor that
+    /// turning disturbs.
     pub max_turn_rate_deg_s: f64,
     /// Largest dip standard deviation, degrees.
     pub max_dip_std_deg: f64,
@@ -442,6 +487,7 @@ impl Default for Gates {
             horizontal_field_range_ut: [5.0, 100.0],
             max_field_error_pct: 15.0,
             min_sphere_coverage: 0.6,
+            min_tilt_std_deg: 3.0,
             max_condition_number: 100.0,
             soft_iron_diagonal_range: [0.5, 2.0],
             max_soft_iron_off_diagonal: 0.3,
@@ -488,6 +534,15 @@ pub enum Reason {
     TooLittleCoverage { coverage_deg: f64, min_deg: f64 },
     #[error("too little of the sphere covered: {covered_pct:.0} % < {min_pct:.0} %")]
     SphereCoverage { covered_pct: f64, min_pct: f64 },
+    #[error(
+        "too little tilt: pitch spread {pitch_std_deg:.1} deg, roll spread {roll_std_deg:.1} deg \
+         (each needs {min_deg} deg)"
+    )]
+    TooLittleTilt {
+        pitch_std_deg: f64,
+        roll_std_deg: f64,
+        min_deg: f64,
+    },
     #[error("turned too fast: {rate_deg_s:.1} deg/s > {max_deg_s} deg/s")]
     TurnedTooFast { rate_deg_s: f64, max_deg_s: f64 },
     #[error("inconsistent: residual {residual:.1} {unit} > {max} {unit}")]
@@ -543,6 +598,7 @@ pub enum Fitted {
     Level(LevelFit),
     Sphere(SphereFit),
     Ellipsoid(EllipsoidFit),
+    Tilt3d(Tilt3dFit),
     ThreeHeading(ThreeHeadingFit),
     Deviation(DeviationFit),
 }
@@ -554,6 +610,7 @@ impl Fitted {
             Fitted::Level(f) => Some(f.calibration),
             Fitted::Sphere(f) => Some(f.calibration),
             Fitted::Ellipsoid(f) => Some(f.calibration),
+            Fitted::Tilt3d(f) => Some(f.calibration),
             Fitted::ThreeHeading(f) => Some(f.calibration),
             Fitted::Deviation(_) => None,
         }
@@ -732,6 +789,28 @@ pub fn evaluate(fit: &Fitted, quality: &Quality, gates: &Gates) -> Verdict {
                 let w: Vec<Vec<f64>> = f.calibration.matrix.iter().map(|r| r.to_vec()).collect();
                 check_soft_iron(&mut r, &w, gates);
             }
+            check_dip(&mut r, q, gates);
+        }
+        Fitted::Tilt3d(f) => {
+            min_points(&mut r, gates.min_points_3d);
+            check_heading_coverage(&mut r, q, gates);
+            let (p, rl) = (
+                q.pitch_std_deg.unwrap_or(0.0),
+                q.roll_std_deg.unwrap_or(0.0),
+            );
+            if !(p >= gates.min_tilt_std_deg && rl >= gates.min_tilt_std_deg) {
+                r.push(Reason::TooLittleTilt {
+                    pitch_std_deg: p,
+                    roll_std_deg: rl,
+                    min_deg: gates.min_tilt_std_deg,
+                });
+            }
+            check_residual_pct(&mut r, q, gates.max_residual_pct);
+            check_field(&mut r, q, gates.field_range_ut, gates);
+            check_condition(&mut r, q, gates);
+            let w: Vec<Vec<f64>> = f.calibration.matrix.iter().map(|r| r.to_vec()).collect();
+            check_soft_iron(&mut r, &w, gates);
+            check_turn_rate(&mut r, q, gates);
             check_dip(&mut r, q, gates);
         }
         Fitted::ThreeHeading(f) => {

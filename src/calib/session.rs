@@ -19,13 +19,13 @@ use serde::{Deserialize, Serialize};
 
 use super::ellipsoid::OutlierOptions;
 use super::quality::{
-    assess_deviation, assess_ellipsoid, assess_level, assess_three, percentile, sphere_coverage,
-    turn_rates_deg_s, HeadingCoverage,
+    assess_deviation, assess_ellipsoid, assess_level, assess_three, assess_tilt3d, percentile,
+    sphere_coverage, turn_rates_deg_s, HeadingCoverage,
 };
 use super::{
     evaluate, fit_deviation, fit_ellipsoid_with, fit_level, fit_sphere_with, fit_three_headings,
-    heading_of_deg, level_points, wrap180, wrap360, Deviation, Fitted, Gates, IronCalibration,
-    LevelModel, Quality, Reason, Verdict,
+    fit_tilt3d_with, heading_of_deg, level_points, wrap180, wrap360, Deviation, Fitted, Gates,
+    IronCalibration, LevelModel, Quality, Reason, Tilt3dOptions, Verdict,
 };
 
 /// What kind of calibration the session runs.
@@ -530,6 +530,48 @@ impl CalSession {
         }
     }
 
+    /// The 3-D fit and its figures. With the tilt of every sample known: the
+    /// tilt-aided fit, which needs only moderate pitch and roll; should the
+    /// gates refuse it, the plain ellipsoid when they accept that one (a
+    /// collection that covered the sphere needs no tilt), else the
+    /// tilt-aided fit's refusal. Without tilt (an offline recording without
+    /// it): the ellipsoid.
+    fn fit_3d(&self) -> Result<(Fitted, Quality), Refusal> {
+        let raw = self.raw_points();
+        let min = self.gates.min_points_3d;
+        let sectors = self.gates.heading_sectors;
+        let tilt = self.tilts();
+        let ellipsoid = |tilt: Option<&[(f64, f64)]>| {
+            let fit = fit_ellipsoid_with(&raw, &self.config.outliers)
+                .map_err(|e| self.refuse(too_few_and(raw.len(), min, e), None))?;
+            let q = assess_ellipsoid(&fit, &raw, tilt, self.expected_ut, sectors);
+            Ok::<_, Refusal>((Fitted::Ellipsoid(fit), q))
+        };
+        if !self.tilt_known() || raw.is_empty() {
+            return ellipsoid(None);
+        }
+        let opts = Tilt3dOptions {
+            outliers: self.config.outliers,
+            ..Tilt3dOptions::default()
+        };
+        let tilted = fit_tilt3d_with(&raw, &tilt, &opts)
+            .map_err(|e| self.refuse(too_few_and(raw.len(), min, e), None))
+            .map(|fit| {
+                let mut q = assess_tilt3d(&fit, &raw, &tilt, self.expected_ut, sectors);
+                q.turn_rate_deg_s = self.turn_rate_with(&fit.calibration);
+                (Fitted::Tilt3d(fit), q)
+            });
+        if let Ok((fit, q)) = &tilted {
+            if evaluate(fit, q, &self.gates).is_accepted() {
+                return tilted;
+            }
+        }
+        match ellipsoid(Some(&tilt)) {
+            Ok((fit, q)) if evaluate(&fit, &q, &self.gates).is_accepted() => Ok((fit, q)),
+            _ => tilted,
+        }
+    }
+
     /// Fit, judge and return the calibration, or the reasons it is refused.
     /// The session stays usable: after a refusal, more samples can be added
     /// and `finish` called again.
@@ -551,16 +593,7 @@ impl CalSession {
                 );
                 (Fitted::Level(fit), q)
             }
-            CalMode::ThreeD => {
-                let raw = self.raw_points();
-                let min = self.gates.min_points_3d;
-                let fit = fit_ellipsoid_with(&raw, &self.config.outliers)
-                    .map_err(|e| self.refuse(too_few_and(raw.len(), min, e), None))?;
-                let tilt = self.tilts();
-                let tilt = self.tilt_known().then_some(tilt.as_slice());
-                let q = assess_ellipsoid(&fit, &raw, tilt, self.expected_ut, sectors);
-                (Fitted::Ellipsoid(fit), q)
-            }
+            CalMode::ThreeD => self.fit_3d()?,
             CalMode::Swing => {
                 let pts: Vec<(f64, f64)> = self
                     .references
@@ -590,22 +623,26 @@ impl CalSession {
                 (Fitted::ThreeHeading(fit), q)
             }
         };
-        if self.mode != CalMode::ThreeD {
-            // Judge the turn rate by the headings of this fit: the heading
-            // shown while uncalibrated can turn at a very different rate
-            // (hard iron larger than the horizontal field makes it swing).
-            quality.turn_rate_deg_s = match (&fit, fit.calibration()) {
-                (Fitted::Level(_), Some(cal)) => self.turn_rate_with(&cal),
-                _ => self.turn_rate(),
-            };
-        }
+        // Judge the turn rate by the headings of this fit: the heading shown
+        // while uncalibrated can turn at a very different rate (hard iron
+        // larger than the horizontal field makes it swing). Not for the
+        // plain 3-D fits, which do not use the tilt that turning disturbs.
+        quality.turn_rate_deg_s = match (&fit, fit.calibration()) {
+            (Fitted::Level(_) | Fitted::Tilt3d(_), Some(cal)) => self.turn_rate_with(&cal),
+            (Fitted::Ellipsoid(_) | Fitted::Sphere(_), _) => None,
+            _ => self.turn_rate(),
+        };
         match evaluate(&fit, &quality, &self.gates) {
             Verdict::Refused(reasons) => Err(self.refuse(reasons, Some(quality))),
             Verdict::Accepted => {
                 let mut fit = fit;
-                if let (Fitted::Ellipsoid(f), Some(e)) = (&mut fit, self.expected_ut) {
-                    f.scale_to(e)
-                        .map_err(|err| self.refuse(vec![Reason::FitFailed(err)], None))?;
+                if let Some(e) = self.expected_ut {
+                    let scaled = match &mut fit {
+                        Fitted::Ellipsoid(f) => f.scale_to(e),
+                        Fitted::Tilt3d(f) => f.scale_to(e),
+                        _ => Ok(()),
+                    };
+                    scaled.map_err(|err| self.refuse(vec![Reason::FitFailed(err)], None))?;
                 }
                 let iron = fit.calibration();
                 let deviation = match &fit {
