@@ -817,7 +817,39 @@ fn tilt3d_needs_tilt_that_varies() {
     assert!(matches!(res.fit, Fitted::Tilt3d(_)), "{res:?}");
     let w = res.iron.unwrap().matrix3();
     assert!(max_abs_diff3(&w, &s.try_inverse().unwrap()) < 1e-8);
+    // Heading coverage is this fit's coverage rule, not the sphere's: a
+    // third of the sphere is enough.
     assert_eq!(res.quality.heading_coverage_deg, Some(360.0));
+    let sphere = res.quality.sphere_coverage.unwrap();
+    assert!(sphere < Gates::default().min_sphere_coverage, "{sphere}");
+    // Half the turn in the same seaway: refused for heading coverage.
+    let mut session = CalSession::new(CalMode::ThreeD, Gates::default(), Some(F_UT));
+    for (i, &(h, p, r)) in att.iter().enumerate().filter(|(_, a)| a.0 < 180.0) {
+        session
+            .add_sample(
+                raw(&b, &s, body_field(h, p, r)),
+                p,
+                r,
+                f64::NAN,
+                i as f64 * 0.2,
+            )
+            .unwrap();
+    }
+    let refusal = session.finish().unwrap_err();
+    assert!(
+        refusal
+            .reasons
+            .iter()
+            .any(|r| matches!(r, Reason::CoverageGap { gap_deg, .. } if *gap_deg > 180.0)),
+        "{refusal}"
+    );
+    assert!(
+        refusal
+            .reasons
+            .iter()
+            .all(|r| !matches!(r, Reason::SphereCoverage { .. })),
+        "{refusal}"
+    );
 }
 
 #[test]

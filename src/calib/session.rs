@@ -35,8 +35,10 @@ pub enum CalMode {
     /// Turn a full circle (heeling allowed; the tilt is used): horizontal
     /// hard and soft iron.
     Level,
-    /// Turn through as many orientations as possible: full 3-D hard and soft
-    /// iron.
+    /// Full 3-D hard and soft iron. With the tilt known, one turn in a
+    /// seaway (pitch and roll spread of a few degrees each) is enough (the
+    /// tilt-aided fit); without it, turn through as many orientations as
+    /// possible (the ellipsoid).
     #[serde(rename = "3d")]
     ThreeD,
     /// Compass swing: known headings at several points give the deviation

@@ -33,7 +33,7 @@
 //! separately instead would let the correlated tilt error pull the fit.
 //!
 //! Start: the ellipsoid fit when it yields an ellipsoid, else the sphere fit
-//! (identity `W`), else the tilt-aware level fit (points in a plane), then Levenberg-Marquardt ([`super::lm`]) with the
+//! (identity `W`), else the tilt-aware level fit (points in a plane), then Levenberg-Marquardt (the module `lm`) with the
 //! analytic Jacobian. Outliers: samples whose horizontal or vertical
 //! residual lies more than `k` robust sigmas from its median are left out and
 //! the fit repeated (as for the ellipsoid; every pass judges all samples).
@@ -312,7 +312,8 @@ pub fn fit_tilt3d_with(
     let (b, w, dip) = unpack(&p);
     let (hf, zf) = (field * dip.cos(), field * dip.sin());
     let det = w.determinant();
-    if !(det > 0.0) || !det.is_finite() || !(hf > 0.0) {
+    let positive = super::sym_eigen3(w).is_some_and(|e| e.eigenvalues.iter().all(|&l| l > 0.0));
+    if !positive || !(det > 0.0) || !det.is_finite() || !(hf > 0.0) {
         return Err(FitError::degenerate(
             WHAT,
             "the fit did not converge to a calibration (matrix not positive)",
