@@ -33,10 +33,11 @@
 //! separately instead would let the correlated tilt error pull the fit.
 //!
 //! Start: the ellipsoid fit when it yields an ellipsoid, else the sphere fit
-//! (identity `W`), else the tilt-aware level fit (points in a plane), then Levenberg-Marquardt (the module `lm`) with the
-//! analytic Jacobian. Outliers: samples whose horizontal or vertical
-//! residual lies more than `k` robust sigmas from its median are left out and
-//! the fit repeated (as for the ellipsoid; every pass judges all samples).
+//! (identity `W`), else the tilt-aware level fit (points in a plane); then
+//! Levenberg-Marquardt (the module `lm`) with the analytic Jacobian.
+//! Outliers: samples whose radial or along-dip residual lies more than `k`
+//! robust sigmas from its median are left out and the fit repeated (as for
+//! the ellipsoid; every pass judges all samples).
 //!
 //! What the tilt adds: the body's vertical axis takes turns at being mixed
 //! into the horizontal, so the vertical offset and the vertical rows of `W`
