@@ -173,13 +173,7 @@ pub fn fit(
             _ => {}
         }
     }
-    let residual_ut = match &fitted {
-        Fitted::Level(f) => f.rms_residual_ut,
-        Fitted::Ellipsoid(f) => f.rms_residual_ut,
-        Fitted::Sphere(f) => f.rms_residual_ut,
-        Fitted::ThreeHeading(f) => f.rms_residual_ut,
-        Fitted::Deviation(_) => 0.0,
-    };
+    let residual_ut = fitted.rms_residual_ut();
     let applied = fitted.calibration().unwrap_or(IronCalibration::IDENTITY);
     let corrected_field_ut = if raw.is_empty() {
         0.0

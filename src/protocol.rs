@@ -619,13 +619,15 @@ impl CalFit {
         applied_field_ut: Option<f64>,
     ) -> CalFit {
         use crate::calib::Fitted;
-        let (kind, residual_ut) = match fit {
-            Fitted::Level(f) => ("level", Some(f.rms_residual_ut)),
-            Fitted::Sphere(f) => ("sphere", Some(f.rms_residual_ut)),
-            Fitted::Ellipsoid(f) => ("ellipsoid", Some(f.rms_residual_ut)),
-            Fitted::ThreeHeading(f) => ("three_heading", Some(f.rms_residual_ut)),
-            Fitted::Deviation(_) => ("deviation", None),
+        let kind = match fit {
+            Fitted::Level(_) => "level",
+            Fitted::Sphere(_) => "sphere",
+            Fitted::Ellipsoid(_) => "ellipsoid",
+            Fitted::Tilt3d(_) => "tilt3d",
+            Fitted::ThreeHeading(_) => "three_heading",
+            Fitted::Deviation(_) => "deviation",
         };
+        let residual_ut = (!matches!(fit, Fitted::Deviation(_))).then(|| fit.rms_residual_ut());
         let r4 = |v: f64| round_to(v, 0.0001);
         let cal = applied.copied().or_else(|| fit.calibration());
         let mut out = CalFit::from_quality(kind, q);

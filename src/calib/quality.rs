@@ -605,6 +605,19 @@ pub enum Fitted {
 
 impl Fitted {
     /// The iron calibration this fit proposes (none for a deviation fit).
+    /// RMS residual of the fit, microtesla (0 for a deviation fit, whose
+    /// residual is in degrees).
+    pub fn rms_residual_ut(&self) -> f64 {
+        match self {
+            Fitted::Level(f) => f.rms_residual_ut,
+            Fitted::Sphere(f) => f.rms_residual_ut,
+            Fitted::Ellipsoid(f) => f.rms_residual_ut,
+            Fitted::Tilt3d(f) => f.rms_residual_ut,
+            Fitted::ThreeHeading(f) => f.rms_residual_ut,
+            Fitted::Deviation(_) => 0.0,
+        }
+    }
+
     pub fn calibration(&self) -> Option<IronCalibration> {
         match self {
             Fitted::Level(f) => Some(f.calibration),

@@ -1332,13 +1332,7 @@ fn build_profile(s: &Session, r: &CalResult, running: &Running) -> Result<Profil
     let created = now_rfc3339();
     let q = &r.quality;
     if let Some(iron) = r.iron {
-        let residual_ut = match &r.fit {
-            Fitted::Level(f) => f.rms_residual_ut,
-            Fitted::Sphere(f) => f.rms_residual_ut,
-            Fitted::Ellipsoid(f) => f.rms_residual_ut,
-            Fitted::ThreeHeading(f) => f.rms_residual_ut,
-            Fitted::Deviation(_) => 0.0,
-        };
+        let residual_ut = r.fit.rms_residual_ut();
         let field_ut = s
             .corrected_field_ut(&iron)
             .ok_or("the session has no samples")?;
