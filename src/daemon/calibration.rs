@@ -1599,13 +1599,7 @@ fn build_profile(s: &Session, r: &CalResult, running: &Running) -> Result<Profil
     let created = now_rfc3339();
     let q = &r.quality;
     if let Some(iron) = r.iron {
-        let residual_ut = match &r.fit {
-            Fitted::Level(f) => f.rms_residual_ut,
-            Fitted::Sphere(f) => f.rms_residual_ut,
-            Fitted::Ellipsoid(f) => f.rms_residual_ut,
-            Fitted::ThreeHeading(f) => f.rms_residual_ut,
-            Fitted::Deviation(_) => 0.0,
-        };
+        let residual_ut = r.fit.rms_residual_ut();
         let field_ut = s
             .corrected_field_ut(&iron)
             .ok_or("the session has no samples")?;
@@ -1870,7 +1864,7 @@ mod tests {
             gates: Some(t),
             ..CalibrationConfig::default()
         };
-        let g = gates(&cfg).unwrap();
+        let g = gates(&cfg).unwrap(); // ok: test
         assert_eq!(g.max_turn_rate_deg_s, 45.0);
         assert_eq!(g.min_points_level, 50);
         assert_eq!(g.field_range_ut, [20.0, 80.0]);
@@ -2046,11 +2040,11 @@ mod tests {
 
     #[test]
     fn ages_come_from_rfc3339_times() {
-        let a = age_s("2000-01-01T00:00:00Z").unwrap();
+        let a = age_s("2000-01-01T00:00:00Z").unwrap(); // ok: test
         assert!(a > 25.0 * 365.0 * 86400.0, "{a}");
         assert_eq!(age_s("yesterday"), None);
         let now = now_rfc3339();
-        assert!(age_s(&now).unwrap() < 5.0, "{now}");
+        assert!(age_s(&now).unwrap() < 5.0, "{now}"); // ok: test
         assert!(now.ends_with('Z') && !now.contains('.'), "{now}");
     }
 }
