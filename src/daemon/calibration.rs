@@ -44,9 +44,7 @@ use crate::store::{
 use super::config::{io_message, Config, ConfigError, Problem};
 use super::{stopped, DaemonError};
 
-#[path = "tracking.rs"]
-pub mod tracking;
-use tracking::{Outcome, Proposal, TrackSettings, Tracker};
+use super::tracking::{Outcome, Proposal, TrackSettings, Tracker};
 
 /// Recordings of sessions kept in the state directory; older ones are
 /// removed when a session starts.
