@@ -453,7 +453,7 @@ mod tests {
     }
 
     fn judge_window(t: &mut Tracker, run: &IronCorrection) -> Outcome {
-        let cal = t.take_window().expect("a window");
+        let cal = t.take_window().expect("a window"); // ok: test
         let verdict = cal.finish();
         t.judge(&cal, verdict, Some(run), "2026-06-01T12:00:00Z".into())
     }
@@ -478,10 +478,10 @@ mod tests {
         assert!((p.change_ut - 5.0).abs() < 1e-6, "{}", p.change_ut);
         // |field| through the proposed offset (2 uT short vertically) =
         // hypot(19.96, 47.0) = 51.063.
-        assert!((p.field_ut.unwrap() - 51.063).abs() < 0.01, "{p:?}");
+        assert!((p.field_ut.unwrap() - 51.063).abs() < 0.01, "{p:?}"); // ok: test
         assert_eq!(p.fit.kind, "level");
         assert!(p.fit.offset_ut.is_none() && p.fit.matrix.is_none());
-        assert!((p.fit.field_ut.unwrap() - H_UT).abs() < 1e-3);
+        assert!((p.fit.field_ut.unwrap() - H_UT).abs() < 1e-3); // ok: test
         let s = t.status();
         assert_eq!(
             (s.windows, s.accepted, s.refused, s.proposals),
@@ -553,7 +553,7 @@ mod tests {
     fn without_a_running_calibration_an_accepted_window_is_refused() {
         let mut t = tracker(20.0);
         feed_turn(&mut t, 0.0, [15.0, -12.0, 5.0]);
-        let cal = t.take_window().unwrap();
+        let cal = t.take_window().unwrap(); // ok: test
         let verdict = cal.finish();
         assert!(verdict.is_ok());
         let o = t.judge(&cal, verdict, None, "2026-06-01T12:00:00Z".into());
