@@ -131,51 +131,6 @@ fn follow_until_ready(c: &mut Client, limit: Duration) -> Vec<Value> {
     }
 }
 
-/// Not a test on its own: the client half of the non-admin test, run in a
-/// child process under another uid. Does nothing without its variables.
-#[test]
-fn peer_client_helper() {
-    let (Ok(sock), Ok(req)) = (
-        std::env::var("COMPASSD_CAL_TEST_SOCKET"),
-        std::env::var("COMPASSD_CAL_TEST_REQUEST"),
-    ) else {
-        return;
-    };
-    let mut c = Client::connect(Path::new(&sock));
-    c.send_raw(&req);
-    let r = c.recv().expect("a reply");
-    println!("PEER-REPLY {r}");
-}
-
-/// Sends `req` as `uid:gid` from a child process and returns the reply.
-fn request_as(uid: u32, gid: u32, socket: &Path, req: &Value) -> Value {
-    use std::os::unix::process::CommandExt;
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "peer_client_helper",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env("COMPASSD_CAL_TEST_SOCKET", socket)
-        .env("COMPASSD_CAL_TEST_REQUEST", req.to_string())
-        .uid(uid)
-        .gid(gid)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
-        .lines()
-        .find_map(|l| l.split_once("PEER-REPLY ").map(|(_, r)| r))
-        .unwrap_or_else(|| {
-            panic!(
-                "no reply from the peer: {stdout} {}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    serde_json::from_str(line).unwrap()
-}
-
 fn is_root() -> bool {
     // SAFETY: getuid has no preconditions.
     unsafe { libc::getuid() == 0 }
@@ -283,7 +238,7 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
     // A user who is not an administrator cannot commit.
     if is_root() {
         open_sandbox_to_others(&sb);
-        let r = request_as(
+        let r = common::request_as(
             65534,
             65534,
             &d.socket,
@@ -295,7 +250,7 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
             "permission denied: this command changes state and needs root"
         );
         // ... nor drive a session someone else started.
-        let r = request_as(
+        let r = common::request_as(
             65534,
             65534,
             &d.socket,
@@ -752,4 +707,11 @@ fn swing_session_adds_a_deviation_curve_to_the_running_calibration() {
         out.stdout
     );
     assert!(out.stdout.contains("6 measured points"), "{}", out.stdout);
+}
+
+/// Not a test on its own: the client half of `common::request_as`, run in
+/// a child process under another uid. Does nothing without its variables.
+#[test]
+fn peer_client_helper() {
+    common::peer_client();
 }

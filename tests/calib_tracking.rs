@@ -165,51 +165,6 @@ fn until_proposed(c: &mut Client, limit: Duration) -> (Value, f64) {
     }
 }
 
-/// Sends `req` as `uid:gid` from a child process and returns the reply.
-fn request_as(uid: u32, gid: u32, socket: &Path, req: &Value) -> Value {
-    use std::os::unix::process::CommandExt;
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "peer_client_helper",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env("COMPASSD_TRACK_TEST_SOCKET", socket)
-        .env("COMPASSD_TRACK_TEST_REQUEST", req.to_string())
-        .uid(uid)
-        .gid(gid)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
-        .lines()
-        .find_map(|l| l.split_once("PEER-REPLY ").map(|(_, r)| r))
-        .unwrap_or_else(|| {
-            panic!(
-                "no reply from the peer: {stdout} {}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    serde_json::from_str(line).unwrap()
-}
-
-/// Not a test on its own: the client half of the non-admin check, run in
-/// a child process under another uid. Does nothing without its variables.
-#[test]
-fn peer_client_helper() {
-    let (Ok(sock), Ok(req)) = (
-        std::env::var("COMPASSD_TRACK_TEST_SOCKET"),
-        std::env::var("COMPASSD_TRACK_TEST_REQUEST"),
-    ) else {
-        return;
-    };
-    let mut c = Client::connect(Path::new(&sock));
-    c.send_raw(&req);
-    let r = c.recv().expect("a reply");
-    println!("PEER-REPLY {r}");
-}
-
 fn is_root() -> bool {
     // SAFETY: getuid has no preconditions.
     unsafe { libc::getuid() == 0 }
@@ -307,7 +262,7 @@ fn a_moved_hard_iron_is_proposed_and_applied_only_when_an_administrator_accepts(
     if is_root() {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(sb.dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
-        let r = request_as(
+        let r = common::request_as(
             65534,
             65534,
             &d.socket,
@@ -528,4 +483,11 @@ fn a_window_without_a_full_turn_is_refused_counted_and_a_session_pauses_tracking
     let t = status(&d)["calibration"]["tracking"].clone();
     assert_eq!(t["state"], "collecting", "{t}");
     assert!(num(&t, "received") >= 1.0, "{t}");
+}
+
+/// Not a test on its own: the client half of `common::request_as`, run in
+/// a child process under another uid. Does nothing without its variables.
+#[test]
+fn peer_client_helper() {
+    common::peer_client();
 }

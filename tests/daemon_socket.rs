@@ -199,46 +199,6 @@ fn version_status_and_bad_requests_keep_the_connection() {
     assert!(s["sensors"]["cycles"].as_u64().unwrap() > 0);
 }
 
-/// Not a test on its own: the client half of the test below, run in a
-/// child process under another uid. Does nothing without its variable.
-#[test]
-fn peer_client_helper() {
-    let Ok(sock) = std::env::var("COMPASSD_TEST_PEER_SOCKET") else {
-        return;
-    };
-    let mut c = Client::connect(std::path::Path::new(&sock));
-    let r = c.request(json!({"cmd": "calibrate", "action": "commit"}));
-    println!("PEER-REPLY {r}");
-}
-
-/// Runs `peer_client_helper` as `uid:gid` and returns its reply.
-fn request_as(uid: u32, gid: u32, socket: &std::path::Path) -> serde_json::Value {
-    use std::os::unix::process::CommandExt;
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "peer_client_helper",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env("COMPASSD_TEST_PEER_SOCKET", socket)
-        .uid(uid)
-        .gid(gid)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout
-        .lines()
-        .find_map(|l| l.split_once("PEER-REPLY ").map(|(_, r)| r))
-        .unwrap_or_else(|| {
-            panic!(
-                "no reply from the peer: {stdout} {}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    serde_json::from_str(line).unwrap()
-}
-
 #[test]
 fn state_changing_commands_need_root_or_the_admin_group() {
     let sb = Sandbox::new();
@@ -260,8 +220,24 @@ fn state_changing_commands_need_root_or_the_admin_group() {
     // Reading is open to anyone who can open the socket; changing is not.
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(sb.dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
-    assert_eq!(request_as(65534, 65534, &d.socket)["message"], denied);
-    assert_eq!(request_as(65534, 4242, &d.socket)["message"], not_here);
+    assert_eq!(
+        common::request_as(
+            65534,
+            65534,
+            &d.socket,
+            &json!({"cmd": "calibrate", "action": "commit"})
+        )["message"],
+        denied
+    );
+    assert_eq!(
+        common::request_as(
+            65534,
+            4242,
+            &d.socket,
+            &json!({"cmd": "calibrate", "action": "commit"})
+        )["message"],
+        not_here
+    );
 }
 
 #[test]
@@ -480,4 +456,11 @@ fn a_thousand_connections_at_once_are_capped_and_the_daemon_goes_on() {
         assert!(Instant::now() < deadline, "no room after the flood: {s}");
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// Not a test on its own: the client half of `common::request_as`, run in
+/// a child process under another uid. Does nothing without its variables.
+#[test]
+fn peer_client_helper() {
+    common::peer_client();
 }
