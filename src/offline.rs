@@ -263,7 +263,7 @@ pub struct LoadedCalibration {
 /// Reads a calibration file: the store's versioned format (what `compassctl
 /// fit --output` and the daemon write: the active profile, or the only one)
 /// when it has a `format` key, else the plain `offset_ut` + `matrix` file
-/// (TOML or JSON) of [`crate::recording::load_calibration`].
+/// (TOML or JSON) of [`crate::recording::parse_calibration`].
 pub fn load_calibration_any(path: &Path) -> Result<LoadedCalibration, String> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         format!(
@@ -277,17 +277,11 @@ pub fn load_calibration_any(path: &Path) -> Result<LoadedCalibration, String> {
         .unwrap_or(false);
     if is_store {
         let file = CalibrationFile::parse(&text, path).map_err(|e| e.to_string())?;
-        let Some((name, p)) = file.chosen_profile() else {
-            return Err(format!(
-                "{}: {} profiles and none is active; set active = \"NAME\"",
-                path.display(),
-                file.profiles.len()
-            ));
-        };
+        let (name, p) = file.require_chosen_profile(path)?;
         return Ok(LoadedCalibration {
             iron: p.iron_correction(),
             deviation: p.deviation(),
-            profile: Some((name.to_string(), p.clone())),
+            profile: Some((name, p)),
         });
     }
     let iron = crate::recording::parse_calibration(&path.display().to_string(), &text)

@@ -354,17 +354,10 @@ impl CalibrationFile {
     }
 }
 
-/// Reads a calibration file: JSON when it starts with `{`, TOML otherwise.
-pub fn load_calibration(path: &Path) -> Result<IronCorrection, RecordingError> {
-    let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| RecordingError::File {
-        file: name.clone(),
-        message: format!("cannot read: {}", crate::daemon::config::io_message(&e)),
-    })?;
-    parse_calibration(&name, &text)
-}
-
-/// Parses calibration text; `name` is used in errors.
+/// Parses a plain calibration (`offset_ut` + `matrix`, optional
+/// `residual_ut`): JSON when it starts with `{`, TOML otherwise. Files are
+/// read by [`crate::offline::load_calibration_any`], which also takes the
+/// store's format. Parses calibration text; `name` is used in errors.
 pub fn parse_calibration(name: &str, text: &str) -> Result<IronCorrection, RecordingError> {
     let cal: CalibrationFile = if text.trim_start().starts_with('{') {
         serde_json::from_str(text).map_err(|e| RecordingError::Line {

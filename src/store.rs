@@ -474,6 +474,19 @@ impl CalibrationFile {
 
     /// The profile to use from a standalone file: the active one, or the
     /// only one when none is marked active.
+    /// The chosen profile, or an error saying why there is none (several
+    /// profiles and none active). `path` is only used in the message.
+    pub fn require_chosen_profile(&self, path: &Path) -> Result<(String, Profile), String> {
+        match self.chosen_profile() {
+            Some((n, p)) => Ok((n.to_string(), p.clone())),
+            None => Err(format!(
+                "{}: {} profiles and none is active; set active = \"NAME\" in it",
+                path.display(),
+                self.profiles.len()
+            )),
+        }
+    }
+
     pub fn chosen_profile(&self) -> Option<(&str, &Profile)> {
         self.active_profile().or_else(|| {
             if self.profiles.len() == 1 {

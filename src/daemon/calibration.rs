@@ -215,19 +215,10 @@ pub fn check_system(cfg: &CalibrationConfig) -> Vec<Problem> {
 }
 
 fn load_file_profile(path: &Path) -> Result<(String, Profile), Problem> {
-    let file =
-        load_calibration_file(path).map_err(|e| problem("calibration.file", e.to_string()))?;
-    match file.chosen_profile() {
-        Some((n, p)) => Ok((n.to_string(), p.clone())),
-        None => Err(problem(
-            "calibration.file",
-            format!(
-                "{}: {} profiles and none is active; set active = \"NAME\" in it",
-                path.display(),
-                file.profiles.len()
-            ),
-        )),
-    }
+    load_calibration_file(path)
+        .map_err(|e| e.to_string())
+        .and_then(|file| file.require_chosen_profile(path))
+        .map_err(|m| problem("calibration.file", m))
 }
 
 /// What the core runs with.
