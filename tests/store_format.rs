@@ -394,3 +394,24 @@ fn position_round_trip_and_validation() {
         "{err}"
     );
 }
+
+#[test]
+fn a_file_stands_for_its_active_profile_or_its_only_one() {
+    let path = std::path::Path::new("cal.toml");
+    let one = CalibrationFile::single("boat", profile(1.0));
+    let (name, p) = one.require_chosen_profile(path).unwrap();
+    assert_eq!(name, "boat");
+    assert_eq!(p.offset_ut[0], 1.0);
+    let mut two = one.clone();
+    two.active = None;
+    two.profiles.insert("motor-on".into(), profile(2.0));
+    assert_eq!(
+        two.require_chosen_profile(path).unwrap_err(),
+        "cal.toml: 2 profiles and none is active; set active = \"NAME\" in it"
+    );
+    two.active = Some("motor-on".into());
+    assert_eq!(
+        two.require_chosen_profile(path).unwrap().1.offset_ut[0],
+        2.0
+    );
+}
