@@ -146,16 +146,25 @@ pub struct AttitudeParams {
     /// White noise of one magnetometer sample, uT, for the heading
     /// uncertainty. Default 0.5: the AK09916 and LIS3MDL at full rate.
     pub mag_noise_ut: f64,
-    /// Systematic error of the calibrated field's direction (residual of
-    /// the iron calibration, field inhomogeneity), degrees. Default 0.3:
-    /// 0.23 uT on 44 uT, a good ellipsoid fit's residual. Set it from the
-    /// calibration in use (`residual_ut / field_ut`, in degrees). It reaches
-    /// the heading divided by cos(dip).
+    /// Systematic error of the calibrated field's direction across the
+    /// magnetic meridian (residual of the iron calibration, field
+    /// inhomogeneity), degrees. Default 0.4: 0.3 uT on 44 uT, a little over
+    /// a good ellipsoid fit's residual, since a fit's residual averages over
+    /// the sphere while the error at one heading does not (docs/performance.md
+    /// has what each figure gives on BROAD). Set it from the calibration in
+    /// use (`residual_ut / field_ut`, in degrees). It reaches the heading
+    /// divided by cos(dip).
     pub mag_direction_sigma_deg: f64,
+    /// RMS residual of the iron calibration in use, uT (0: none known). A
+    /// residual larger than `mag_direction_sigma_deg` allows (residual over
+    /// the field's strength, as an angle) widens the direction term to it;
+    /// the `Compass` sets it from its calibration.
+    pub calibration_residual_ut: f64,
     /// Residual 1-sigma tilt error of the inertial low-pass at rest and in
-    /// slow motion, degrees. Default 0.2 (a MEMS accelerometer's offset of
-    /// 30 mg after calibration is 0.2 degree). It reaches the heading
-    /// multiplied by tan(dip).
+    /// slow motion, degrees, as an inclination (both axes alike). Default
+    /// 0.2 (a MEMS accelerometer's offset of 30 mg after calibration is 0.2
+    /// degree). Half its variance is a tilt about the field's horizontal
+    /// direction, which reaches the heading multiplied by tan(dip).
     pub tilt_sigma_deg: f64,
     /// First-order lag of an electrolytic tilt sensor, s. Default 0.3 s,
     /// the seed's sensor (as the simulator's default).
@@ -199,7 +208,8 @@ impl Default for AttitudeParams {
             mag_rejection_factor: 2.0,
             gyro_noise_dps_per_sqrt_hz: 0.015,
             mag_noise_ut: 0.5,
-            mag_direction_sigma_deg: 0.3,
+            mag_direction_sigma_deg: 0.4,
+            calibration_residual_ut: 0.0,
             tilt_sigma_deg: 0.2,
             tilt_sensor_tau_s: 0.3,
             max_gap_s: 1.0,
@@ -249,6 +259,7 @@ impl AttitudeParams {
             ),
             ("mag_noise_ut", self.mag_noise_ut),
             ("mag_direction_sigma_deg", self.mag_direction_sigma_deg),
+            ("calibration_residual_ut", self.calibration_residual_ut),
             ("tilt_sigma_deg", self.tilt_sigma_deg),
             ("tilt_sensor_tau_s", self.tilt_sensor_tau_s),
         ];
@@ -669,6 +680,10 @@ pub struct AttitudeFilter {
     // `tau_acc_s`, rad^2 of tilt.
     lin_lp: Butter2<3>,
     tilt_lin_var: f64,
+    // The field's horizontal direction in I (unit), from the last magnetometer
+    // sample: a tilt error only turns the heading when it tilts the vertical
+    // across this direction.
+    field_dir_i: Option<Vector3<f64>>,
     last_acc_t_s: Option<f64>,
     last_acc_input_t_s: Option<f64>,
     tilt_initialised: bool,
@@ -731,6 +746,7 @@ impl AttitudeFilter {
             acc_lp: Butter2::new(params.tau_acc_s),
             lin_lp: Butter2::new(params.tau_acc_s),
             tilt_lin_var: 0.0,
+            field_dir_i: None,
             last_acc_t_s: None,
             last_acc_input_t_s: None,
             tilt_initialised: false,
@@ -758,6 +774,16 @@ impl AttitudeFilter {
             innovation_var: 0.0,
             stats: AttitudeStats::default(),
         }
+    }
+
+    /// Takes a new calibration's fit residual, uT (`calibration_residual_ut`;
+    /// a figure that is not finite and non-negative counts as none).
+    pub fn set_calibration_residual_ut(&mut self, residual_ut: f64) {
+        self.p.calibration_residual_ut = if residual_ut.is_finite() && residual_ut >= 0.0 {
+            residual_ut
+        } else {
+            0.0
+        };
     }
 
     pub fn params(&self) -> &AttitudeParams {
@@ -788,6 +814,7 @@ impl AttitudeFilter {
         self.acc_lp.reset();
         self.lin_lp.reset();
         self.tilt_lin_var = 0.0;
+        self.field_dir_i = None;
         self.r_lp.reset();
         self.rb_lp.reset();
         self.last_acc_t_s = None;
@@ -1079,10 +1106,20 @@ impl AttitudeFilter {
             return;
         }
         let p = Vector3::new(passed[0], passed[1], passed[2]);
-        let across = (p - up * p.dot(&up)).norm() / g.norm();
-        if across.is_finite() {
+        let horizontal = p - up * p.dot(&up);
+        // Only the part across the field's horizontal direction tilts the
+        // vertical about it and so turns the heading; with no field yet,
+        // half the mean square (the two horizontal axes alike).
+        let across_sq = match self
+            .field_dir_i
+            .and_then(|h| up.cross(&h).try_normalize(1e-9))
+        {
+            Some(side) => horizontal.dot(&side).powi(2),
+            None => 0.5 * horizontal.norm_squared(),
+        } / g.norm_squared();
+        if across_sq.is_finite() {
             let k = alpha(dt, self.p.tau_acc_s);
-            self.tilt_lin_var += k * (across * across - self.tilt_lin_var);
+            self.tilt_lin_var += k * (across_sq - self.tilt_lin_var);
         }
     }
 
@@ -1178,6 +1215,8 @@ impl AttitudeFilter {
         if !self.tilt_initialised {
             return;
         }
+        let m_i = self.q_gyr * field_ut;
+        self.field_dir_i = Vector3::new(m_i.x, m_i.y, 0.0).try_normalize(1e-9);
         let m_e = self.q6() * field_ut;
         let shape = FieldShape {
             norm_ut: n,
@@ -1221,19 +1260,25 @@ impl AttitudeFilter {
     }
 
     /// The systematic part of the heading uncertainty: the field direction's
-    /// error divided by cos(dip), the tilt error (the residual
-    /// `tilt_sigma_deg` and what linear accelerations leave) times tan(dip).
+    /// error divided by cos(dip), the tilt error about the field's
+    /// horizontal direction (half the variance of the residual
+    /// `tilt_sigma_deg`, and what linear accelerations across the field
+    /// leave) times tan(dip).
     fn systematic_heading_var(&self) -> f64 {
-        let dip = self
-            .disturbance
-            .reference
-            .or(self.disturbance.current)
+        let shape = self.disturbance.reference.or(self.disturbance.current);
+        let dip = shape
             .map_or(60f64.to_radians(), |f| f.dip_rad)
             .abs()
             .min(85f64.to_radians());
-        let d = self.p.mag_direction_sigma_deg.to_radians() / dip.cos();
+        let from_fit = match shape {
+            Some(f) if f.norm_ut > 0.0 => self.p.calibration_residual_ut / f.norm_ut,
+            _ => 0.0,
+        };
+        let d = self.p.mag_direction_sigma_deg.to_radians().max(from_fit) / dip.cos();
+        // `tilt_sigma_deg` is an inclination (two axes alike): half its
+        // variance lies about the field's horizontal direction.
         let t = self.p.tilt_sigma_deg.to_radians();
-        d * d + (t * t + self.tilt_lin_var) * dip.tan().powi(2)
+        d * d + (0.5 * t * t + self.tilt_lin_var) * dip.tan().powi(2)
     }
 
     /// The estimate as it stands.
@@ -1533,6 +1578,74 @@ mod tests {
             (sway_sigma - want).abs() < 0.1 * want,
             "{sway_sigma} vs {want}"
         );
+    }
+
+    #[test]
+    fn a_sway_along_the_field_leaves_the_heading_sigma_alone() {
+        // Heading 0, the field north: a surge along it tilts the vertical
+        // about the east axis, which moves the field within its own
+        // vertical plane and so does not turn the heading (sigma moves by
+        // under 1 %, from the horizontal field's white-noise term). The same
+        // sway sideways widens it.
+        let q = q_from_euler_deg(0.0, 0.0, 0.0);
+        let mut f = AttitudeFilter::default();
+        let t = run_static(&mut f, &q, 0.0, 60.0, 100.0);
+        let (mut side, mut along, mut still) = (f.clone(), f.clone(), f);
+        for i in 1..=6000 {
+            let ti = t + i as f64 * 0.01;
+            let s = 2.0 * (2.0 * PI * ti / 10.0).sin();
+            for (g, a) in [
+                (&mut along, Vector3::new(s, 0.0, 0.0)),
+                (&mut side, Vector3::new(0.0, s, 0.0)),
+                (&mut still, Vector3::zeros()),
+            ] {
+                let (acc, mag) = readings(&q, a);
+                g.handle_gyro(Vector3::zeros(), ti);
+                g.handle_accel(acc, ti);
+                g.handle_mag(mag, ti);
+            }
+        }
+        let (side_lin, along_lin) = (side.tilt_lin_var.sqrt(), along.tilt_lin_var.sqrt());
+        assert!(side_lin > 0.0, "{side_lin}");
+        assert!(along_lin < 1e-3 * side_lin, "{along_lin} vs {side_lin}");
+        let along_sigma = along.estimate().heading_sigma_deg;
+        let rest_sigma = still.estimate().heading_sigma_deg;
+        assert!(
+            (along_sigma - rest_sigma).abs() < 0.01 * rest_sigma,
+            "{along_sigma} vs {rest_sigma}"
+        );
+        let side_sigma = side.estimate().heading_sigma_deg;
+        assert!(
+            side_sigma > 1.1 * rest_sigma,
+            "{side_sigma} vs {rest_sigma}"
+        );
+    }
+
+    #[test]
+    fn a_poor_calibration_widens_the_direction_term_to_its_residual() {
+        // At rest, level, heading 0: sigma is the drift, the configured
+        // direction and tilt terms. A fit residual of 2 uT on the test's
+        // field (its norm) replaces the 0.4 degree direction term by its
+        // own angle; one under 0.4 degree changes nothing.
+        let q = q_from_euler_deg(0.0, 0.0, 0.0);
+        let mut f = AttitudeFilter::default();
+        run_static(&mut f, &q, 0.0, 60.0, 100.0);
+        let base = f.systematic_heading_var();
+        let shape = f.disturbance.reference.or(f.disturbance.current);
+        let Some(shape) = shape else {
+            panic!("no field shape after a minute at rest");
+        };
+        let dip = shape.dip_rad.abs();
+        let mut good = f.clone();
+        good.set_calibration_residual_ut(0.1);
+        assert_eq!(good.systematic_heading_var(), base);
+        f.set_calibration_residual_ut(2.0);
+        let d_conf = 0.4f64.to_radians() / dip.cos();
+        let d_fit = 2.0 / shape.norm_ut / dip.cos();
+        let want = base - d_conf * d_conf + d_fit * d_fit;
+        assert!((f.systematic_heading_var() - want).abs() < 1e-12 * want);
+        f.set_calibration_residual_ut(f64::NAN);
+        assert_eq!(f.systematic_heading_var(), base);
     }
 
     #[test]

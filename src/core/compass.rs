@@ -442,6 +442,14 @@ fn accel_unit_scale(norm: f64) -> Option<f64> {
     }
 }
 
+/// The fit residual of a calibration, uT, for the gyro-aided uncertainty:
+/// 0 without one or when it is not a finite, non-negative figure.
+fn calibration_residual(iron: Option<&IronCorrection>) -> f64 {
+    iron.map(|c| c.residual_ut)
+        .filter(|r| r.is_finite() && *r >= 0.0)
+        .unwrap_or(0.0)
+}
+
 /// The compass state machine.
 #[derive(Debug, Clone)]
 pub struct Compass {
@@ -524,6 +532,10 @@ impl Compass {
     /// Replaces the hard/soft-iron correction (a committed calibration).
     pub fn set_iron(&mut self, iron: Option<IronCorrection>) {
         self.cfg.iron = iron;
+        if let Some(aid) = self.gyro.as_mut() {
+            aid.filter
+                .set_calibration_residual_ut(calibration_residual(iron.as_ref()));
+        }
     }
     pub fn set_deviation(&mut self, d: DeviationCurve) {
         self.cfg.deviation = d;
@@ -642,6 +654,7 @@ impl Compass {
         let aid = self.gyro.get_or_insert_with(|| {
             let mut p = cfg.attitude;
             p.tilt_sensor_tau_s = cfg.motion.tilt_sensor_tau_s.max(0.0);
+            p.calibration_residual_ut = calibration_residual(cfg.iron.as_ref());
             GyroAid {
                 filter: AttitudeFilter::new(p),
                 last_t_s: now_s,
