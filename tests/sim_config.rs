@@ -113,6 +113,17 @@ quantization = true
 tilt_sensor = false
 tilt_lag = true
 turn_acceleration = false
+gyro_bias = false
+gyro_noise = true
+gyro_scale = false
+
+[sim.gyro]
+rate_hz = 200
+bias_dps = [0.1, 0.2, -0.3]
+bias_instability_dps = 0.02
+bias_correlation_s = 50
+noise_dps_per_sqrt_hz = 0.01
+scale_error = [0.001, -0.002, 0.003]
 "#;
 
 #[test]
@@ -141,6 +152,14 @@ fn every_key_parses() {
     assert!(c.adc.unipolar);
     assert_eq!(c.tilt.counts_per_deg, [358.1, -350.0]);
     assert!(!c.errors.noise && c.errors.tilt_lag && !c.errors.turn_acceleration);
+    assert!(!c.errors.gyro_bias && c.errors.gyro_noise && !c.errors.gyro_scale);
+    let g = c.gyro.as_ref().unwrap();
+    assert_eq!(g.rate_hz, 200.0);
+    assert_eq!(g.bias_dps, [0.1, 0.2, -0.3]);
+    assert_eq!(g.bias_instability_dps, 0.02);
+    assert_eq!(g.bias_correlation_s, 50.0);
+    assert_eq!(g.noise_dps_per_sqrt_hz, 0.01);
+    assert_eq!(g.scale_error, [0.001, -0.002, 0.003]);
     // The override wins over the model's field.
     let sim = Simulator::new(&c, DEFAULT_FIELD_NED_UT).unwrap();
     assert_eq!(sim.earth_ned_ut(), [22.0, 5.0, 42.0]);
@@ -156,6 +175,10 @@ fn an_empty_section_is_the_seed_defaults() {
     assert_eq!(c, SimConfig::default());
     assert_eq!(SimConfig::from_toml_str("").unwrap(), SimConfig::default());
     // A partial table keeps the other defaults of that table.
+    // No [sim.gyro]: no gyro; an empty one: the ICM-20948-class model.
+    assert_eq!(SimConfig::default().gyro, None);
+    let c = parse("[sim.gyro]\n").unwrap();
+    assert_eq!(c.gyro, Some(compassd::sim::GyroSensorConfig::default()));
     let c = parse("[sim.bridge]\nnoise_ug = 10\n").unwrap();
     assert_eq!(c.bridge.noise_ug, 10.0);
     assert_eq!(c.bridge.linearity_pct_fs, 0.05);
@@ -177,6 +200,7 @@ fn unknown_keys_are_refused_at_every_level() {
         ("[sim.temperature]\nramp = 1\n", "ramp"),
         ("[sim.tilt]\ntau_s = 1\n", "tau_s"),
         ("[sim.errors]\nmagnet = false\n", "magnet"),
+        ("[sim.gyro]\nbias_instability = 0.1\n", "bias_instability"),
         (
             "[[sim.scenario]]\nkind = \"steady\"\nduration_s = 1\nrate_dps = 3\n",
             "rate_dps",
@@ -225,6 +249,28 @@ fn bad_values_name_their_key() {
         "sim.platform.soft_iron",
     );
     check("[adc]\nbits = 40\n", "sim.adc.bits");
+    check("[gyro]\nrate_hz = 0\n", "sim.gyro.rate_hz");
+    check("[gyro]\nrate_hz = 2001\n", "sim.gyro.rate_hz");
+    check(
+        "[gyro]\nbias_dps = [0.0, nan, 0.0]\n",
+        "sim.gyro.bias_dps[1]",
+    );
+    check(
+        "[gyro]\nbias_instability_dps = -0.1\n",
+        "sim.gyro.bias_instability_dps",
+    );
+    check(
+        "[gyro]\nbias_correlation_s = inf\n",
+        "sim.gyro.bias_correlation_s",
+    );
+    check(
+        "[gyro]\nnoise_dps_per_sqrt_hz = -1\n",
+        "sim.gyro.noise_dps_per_sqrt_hz",
+    );
+    check(
+        "[gyro]\nscale_error = [0.0, -0.5, 0.0]\n",
+        "sim.gyro.scale_error[1]",
+    );
     check(
         "[tilt]\ncounts_per_deg = [358.1, 0.0]\n",
         "sim.tilt.counts_per_deg[1]",

@@ -23,15 +23,17 @@ pub struct ErrorStats {
     pub samples: usize,
 }
 
-/// A core configuration that matches a simulator: its mounting, its
-/// bridge sensitivity, the exact iron correction, the declination of the
-/// field in use, and turn compensation lagged like the tilt sensor (on only
-/// when the simulator produces the turn effect).
+/// A core configuration that matches a simulator: its mounting (the
+/// magnetometer's, and the accelerometer's and gyro's, which share its
+/// frame), its bridge sensitivity, the exact iron correction, the
+/// declination of the field in use, and turn compensation lagged like the
+/// tilt sensor (on only when the simulator produces the turn effect).
 pub fn matching_compass_config(sim: &Simulator) -> Result<CompassConfig, SimError> {
     let cfg = sim.config();
     let (offset, matrix) = ideal_calibration(cfg)?;
     let mut c = CompassConfig {
         mag_mounting: sim.mounting(),
+        accel_mounting: sim.mounting(),
         sensitivity_per_ut: sim.sensitivity_v_per_ut(),
         iron: Some(IronCorrection {
             offset_ut: offset,
@@ -93,8 +95,10 @@ pub fn heading_error_stats(
 /// The accuracy table for a configuration: heading RMS and maximum error
 /// with all sources on, with each source off in turn, with each source
 /// alone, and with all off, the core refreshing the set/reset offset on
-/// `schedule`. Rows, in [`SimErrors::NAMES`] order: `("all on", ..)`,
-/// `("no <source>", ..)`, `("only <source>", ..)`, `("all off", ..)`.
+/// `schedule`. Rows, in [`SimErrors::NAMES`] order (then
+/// [`SimErrors::GYRO_NAMES`] when the configuration has a `[sim.gyro]`):
+/// `("all on", ..)`, `("no <source>", ..)`, `("only <source>", ..)`,
+/// `("all off", ..)`.
 pub fn accuracy_table_for(
     cfg: &SimConfig,
     earth_ned_ut: [f64; 3],
@@ -114,13 +118,19 @@ pub fn accuracy_table_for(
         rows.push((name, s.rms_deg, s.max_deg));
         Ok(())
     };
+    let gyro_names: &[&str] = if cfg.gyro.is_some() {
+        &SimErrors::GYRO_NAMES
+    } else {
+        &[]
+    };
+    let names: Vec<&str> = SimErrors::NAMES.iter().chain(gyro_names).copied().collect();
     run("all on".into(), cfg.errors)?;
-    for name in SimErrors::NAMES {
+    for &name in &names {
         if let Some(e) = cfg.errors.with(name, false) {
             run(format!("no {name}"), e)?;
         }
     }
-    for name in SimErrors::NAMES {
+    for &name in &names {
         if let Some(e) = SimErrors::all(false).with(name, true) {
             run(format!("only {name}"), e)?;
         }

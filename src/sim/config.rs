@@ -78,6 +78,10 @@ pub struct SimConfig {
     /// electrolytic sensor (`[sim.accel]`); absent: the tilt sensor.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub accel: Option<super::accel::AccelSensorConfig>,
+    /// A simulated MEMS gyro at its own rate (`[sim.gyro]`), which makes
+    /// the core gyro-aided; absent: no gyro.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gyro: Option<super::gyro::GyroSensorConfig>,
     pub errors: SimErrors,
 }
 
@@ -369,6 +373,12 @@ pub struct SimErrors {
     /// Apparent gravity of the vehicle's accelerations: turns, speed
     /// changes, lever arm (off: the tilt sensor feels gravity only).
     pub turn_acceleration: bool,
+    /// The gyro's turn-on bias and its instability (`[sim.gyro]` only).
+    pub gyro_bias: bool,
+    /// The gyro's white rate noise (`[sim.gyro]` only).
+    pub gyro_noise: bool,
+    /// The gyro's scale-factor error (`[sim.gyro]` only).
+    pub gyro_scale: bool,
 }
 
 impl Default for SimErrors {
@@ -390,10 +400,18 @@ impl SimErrors {
             tilt_sensor: on,
             tilt_lag: on,
             turn_acceleration: on,
+            gyro_bias: on,
+            gyro_noise: on,
+            gyro_scale: on,
         }
     }
 
-    /// The names of the switches, in table order.
+    /// The names of the gyro's switches, in table order (they matter only
+    /// with a `[sim.gyro]`).
+    pub const GYRO_NAMES: [&'static str; 3] = ["gyro_bias", "gyro_noise", "gyro_scale"];
+
+    /// The names of the switches, in table order (the gyro's are
+    /// [`SimErrors::GYRO_NAMES`]).
     pub const NAMES: [&'static str; 9] = [
         "noise",
         "linearity",
@@ -418,6 +436,9 @@ impl SimErrors {
             "tilt_sensor" => &mut self.tilt_sensor,
             "tilt_lag" => &mut self.tilt_lag,
             "turn_acceleration" => &mut self.turn_acceleration,
+            "gyro_bias" => &mut self.gyro_bias,
+            "gyro_noise" => &mut self.gyro_noise,
+            "gyro_scale" => &mut self.gyro_scale,
             _ => return None,
         };
         *f = on;
@@ -474,6 +495,7 @@ impl Default for SimConfig {
             temperature: TemperatureConfig::default(),
             tilt: TiltSensorConfig::default(),
             accel: None,
+            gyro: None,
             errors: SimErrors::default(),
         }
     }
@@ -781,6 +803,11 @@ impl SimConfig {
         }
         if let Some(a) = &self.accel {
             for (k, m) in a.problems() {
+                out.push(invalid(k, m));
+            }
+        }
+        if let Some(g) = &self.gyro {
+            for (k, m) in g.problems() {
                 out.push(invalid(k, m));
             }
         }

@@ -1,9 +1,11 @@
 //! The physical simulator: a vehicle moving through Earth's field in a
 //! seaway, carrying a magnetoresistive bridge behind an amplifier and an
-//! ADC, and an electrolytic tilt sensor behind a counting bridge. It emits
-//! what hardware emits (ADC counts for the set and reset states, tilt-bridge
-//! counts) so that the same acquisition and core path runs as on hardware,
-//! plus the truth for each magnetometer sample.
+//! ADC, an electrolytic tilt sensor behind a counting bridge (or an
+//! accelerometer) and, with `[sim.gyro]`, a MEMS gyro at its own rate. It
+//! emits what hardware emits (ADC counts for the set and reset states,
+//! tilt-bridge counts, gyro rates stamped at their own instants) so that
+//! the same acquisition and core path runs as on hardware, plus the truth
+//! for each magnetometer sample.
 //!
 //! Deterministic: every random process draws from generators seeded by
 //! `sim.seed`, and time only ever comes in as a parameter. It must never
@@ -36,6 +38,7 @@ pub use config::{
     AdcConfig, BridgeConfig, Leg, MagnetConfig, PlatformConfig, SeawayConfig, SimConfig, SimErrors,
     TemperatureConfig, TiltSensorConfig, MPS_PER_KNOT,
 };
+pub use gyro::{GyroModel, GyroSensorConfig, SimGyro};
 pub use motion::{inclinometer_angles, Kinematics, Motion};
 pub use tilt::{tilt_counts_to_deg, SimTiltCounts, TiltScale, TiltSensor};
 
@@ -99,6 +102,7 @@ pub struct SimSample {
 const STREAM_NOISE: u64 = 0x6e6f_6973_6500_0001;
 const STREAM_REPEAT: u64 = 0x7265_7065_6174_0002;
 const STREAM_ACCEL: u64 = 0x6163_6365_6c00_0003;
+const STREAM_GYRO: u64 = 0x6779_726f_0000_0004;
 
 /// The simulator.
 #[derive(Debug, Clone)]
@@ -113,10 +117,12 @@ pub struct Simulator {
     bridge: Bridge,
     tilt: TiltSensor,
     accel: Option<accel::SimAccel>,
+    gyro: Option<gyro::SimGyro>,
     lever_m: Vector3<f64>,
     rng_noise: SmallRng,
     rng_repeat: SmallRng,
     rng_accel: SmallRng,
+    rng_gyro: SmallRng,
 }
 
 /// The exact hard- and soft-iron correction for the configured platform,
@@ -165,10 +171,15 @@ impl Simulator {
                 .accel
                 .as_ref()
                 .map(|a| accel::SimAccel::new(a, e.tilt_sensor, e.noise)),
+            gyro: cfg
+                .gyro
+                .as_ref()
+                .map(|g| gyro::SimGyro::new(g.model(e.gyro_bias, e.gyro_noise, e.gyro_scale))),
             lever_m: Vector3::from(cfg.tilt.lever_arm_m),
             rng_noise: SmallRng::seed_from_u64(cfg.seed ^ STREAM_NOISE),
             rng_repeat: SmallRng::seed_from_u64(cfg.seed ^ STREAM_REPEAT),
             rng_accel: SmallRng::seed_from_u64(cfg.seed ^ STREAM_ACCEL),
+            rng_gyro: SmallRng::seed_from_u64(cfg.seed ^ STREAM_GYRO),
             cfg: cfg.clone(),
         })
     }
@@ -290,14 +301,39 @@ impl Simulator {
             .counts(self.tilt.indicated_deg(lagged), self.temperature_c(t_s))
     }
 
-    /// Reads the simulated accelerometer at `t_s` (counts, body-aligned);
-    /// `None` when the configuration has none.
+    /// Reads the simulated accelerometer at `t_s` (counts, in the sensor
+    /// frame of the magnetometer's mounting: the IMU sits on the same board,
+    /// as the core's `accel_mounting` assumes by default); `None` when the
+    /// configuration has none.
     pub fn accel_at(&mut self, t_s: f64) -> Option<[f64; 3]> {
         let f =
             self.motion
                 .specific_force_body(t_s, &self.lever_m, self.cfg.errors.turn_acceleration);
         let a = self.accel.as_ref()?;
-        Some(a.read(&f, &mut self.rng_accel))
+        let f_sensor = self.mounting.matrix().transpose() * f;
+        Some(a.read(&f_sensor, &mut self.rng_accel))
+    }
+
+    /// The true angular rate at `t_s` in the gyro's sensor frame (the
+    /// magnetometer's mounting, as the core reads a gyro through
+    /// `core.accel_mounting`), deg/s.
+    pub fn true_rate_sensor_dps(&self, t_s: f64) -> [f64; 3] {
+        let body = self.motion.at(t_s).body_rate_rps().map(f64::to_degrees);
+        (self.mounting.matrix().transpose() * body).into()
+    }
+
+    /// Reads the simulated gyro at `t_s` (deg/s, sensor frame, through its
+    /// error model); `None` when the configuration has none. Readings must
+    /// come in time order (the bias wander advances).
+    pub fn gyro_at(&mut self, t_s: f64) -> Option<[f64; 3]> {
+        let truth = self.true_rate_sensor_dps(t_s);
+        let g = self.gyro.as_mut()?;
+        Some(g.read(truth, t_s, &mut self.rng_gyro))
+    }
+
+    /// The gyro's output rate, Hz; `None` without a gyro.
+    pub fn gyro_rate_hz(&self) -> Option<f64> {
+        self.cfg.gyro.as_ref().map(|g| g.rate_hz)
     }
 
     /// Reads the magnetometer at `t_s`: a full SET/RESET cycle when
@@ -346,13 +382,17 @@ fn due_range(next_k: Option<i64>, upto_s: f64, rate_hz: f64, cap: i64) -> (i64, 
 }
 
 /// The simulator as a sensor source for the acquisition thread and for
-/// offline runs: per cycle, GPS (when enabled) and tilt readings due since
-/// the last cycle, then the truth and the magnetometer sample at `now_s`.
+/// offline runs: per cycle, the gyro (when configured), GPS (when enabled)
+/// and tilt readings due since the last cycle, each at its own instant and
+/// in time order (gyro, GPS, tilt at equal times, as the hardware path
+/// orders its gyro before its tilt), then the truth and the magnetometer
+/// sample at `now_s`.
 #[derive(Debug, Clone)]
 pub struct SimSource {
     sim: Simulator,
     next_tilt_k: Option<i64>,
     next_gps_k: Option<i64>,
+    next_gyro_k: Option<i64>,
     last_now_s: Option<f64>,
     tilt_decoder: TiltDecoder,
     tilt_cal: InclinometerCal,
@@ -397,6 +437,7 @@ impl SimSource {
             sim,
             next_tilt_k: None,
             next_gps_k: None,
+            next_gyro_k: None,
             last_now_s: None,
             tilt_decoder: TiltDecoder::new(Protocol::Generic(sim_tilt_line_config()), 256),
             tilt_cal,
@@ -434,6 +475,20 @@ impl SensorSource for SimSource {
             }
         }
         let mut events = Vec::with_capacity(4);
+        if let Some(rate) = self.sim.gyro_rate_hz() {
+            // At most a second's worth after a late cycle, as the hardware
+            // path bounds its pending gyro samples.
+            let cap = (rate.ceil() as i64).max(1);
+            let (first, last) = due_range(self.next_gyro_k, now_s, rate, cap);
+            for k in first..=last {
+                let t = k as f64 / rate;
+                if let Some(g) = self.sim.gyro_at(t) {
+                    events.push((t, SensorEvent::Gyro(g)));
+                }
+            }
+            self.next_gyro_k = Some(last + 1);
+        }
+        let cfg = self.sim.config();
         if cfg.gps {
             let rate = cfg.gps_rate_hz;
             let (first, last) = due_range(self.next_gps_k, now_s, rate, 4);
@@ -464,7 +519,7 @@ impl SensorSource for SimSource {
             }
         }
         self.next_tilt_k = Some(last + 1);
-        // Stable: GPS before tilt at equal times.
+        // Stable: gyro, then GPS, then tilt at equal times.
         events.sort_by(|a, b| a.0.total_cmp(&b.0));
         let lsb = self.sim.counts_to_volts();
         let mag = self.sim.mag_at(now_s, refresh_offset);
@@ -510,6 +565,9 @@ impl SensorSource for SimSource {
                 c.too_long + c.not_utf8 + c.garbage + c.bad_checksum + self.tilt_out_of_range;
             tilt.last_error = self.tilt_decoder.last_error().map(|e| e.to_string());
         }
+        if let Some(g) = &cfg.gyro {
+            out.push(ok("gyro", format!("sim MEMS gyro, {} Hz", g.rate_hz)));
+        }
         if cfg.gps {
             out.push(ok("gps", format!("sim GPS, {} Hz", cfg.gps_rate_hz)));
         }
@@ -528,4 +586,211 @@ pub fn earth_field_ned_ut(cfg: &SimConfig) -> Result<[f64; 3], String> {
     let g = crate::geomag::field_at(cfg.lat_deg, cfg.lon_deg, cfg.alt_km, date)
         .map_err(|e| format!("sim: {e}"))?;
     Ok([g.north_ut, g.east_ut, g.down_ut])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A steady 3 deg/s starboard turn on flat water for 60 s.
+    fn turning(gyro: Option<GyroSensorConfig>, mounting: &str) -> SimConfig {
+        SimConfig {
+            mounting: Some(mounting.into()),
+            seaway: SeawayConfig {
+                roll_amplitude_deg: 0.0,
+                pitch_amplitude_deg: 0.0,
+                ..SeawayConfig::default()
+            },
+            scenario: vec![Leg::Turn {
+                rate_dps: 3.0,
+                duration_s: Some(60.0),
+                angle_deg: None,
+                speed_kn: None,
+            }],
+            gyro,
+            ..SimConfig::default()
+        }
+    }
+
+    fn noiseless() -> GyroSensorConfig {
+        GyroSensorConfig {
+            bias_dps: [0.0; 3],
+            bias_instability_dps: 0.0,
+            noise_dps_per_sqrt_hz: 0.0,
+            scale_error: [0.0; 3],
+            ..GyroSensorConfig::default()
+        }
+    }
+
+    /// `cycles` source cycles at the magnetometer's 10 Hz from t = 0.
+    fn events(cfg: &SimConfig, cycles: usize) -> Vec<Vec<(f64, SensorEvent)>> {
+        let mut src = SimSource::new(Simulator::new(cfg, accuracy::DEFAULT_FIELD_NED_UT).unwrap());
+        (0..cycles)
+            .map(|k| src.cycle(k as f64 * 0.1, k % 10 == 0).unwrap())
+            .collect()
+    }
+
+    fn gyro_of(e: &SensorEvent) -> Option<[f64; 3]> {
+        match e {
+            SensorEvent::Gyro(g) => Some(*g),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn a_noiseless_gyro_reads_the_turn_rate_in_the_sensor_frame() {
+        for (mounting, want) in [
+            ("x-forward,z-down", [0.0, 0.0, 3.0]),
+            // Z up: the starboard turn is negative about the sensor's z.
+            ("x-forward,z-up", [0.0, 0.0, -3.0]),
+            // X to starboard, Z down: the sensor's y is aft.
+            ("x-right,z-down", [0.0, 0.0, 3.0]),
+        ] {
+            let cfg = turning(Some(noiseless()), mounting);
+            let mut n = 0;
+            for cycle in events(&cfg, 300) {
+                for g in cycle.iter().filter_map(|(_, e)| gyro_of(e)) {
+                    n += 1;
+                    for a in 0..3 {
+                        assert!((g[a] - want[a]).abs() < 1e-12, "{mounting}: {g:?}");
+                    }
+                }
+            }
+            assert!(n > 2900, "{n}");
+        }
+        // Through the error model: scale and bias on the sensor axis.
+        let cfg = turning(
+            Some(GyroSensorConfig {
+                bias_instability_dps: 0.0,
+                noise_dps_per_sqrt_hz: 0.0,
+                ..GyroSensorConfig::default()
+            }),
+            "x-forward,z-down",
+        );
+        let mut sim = Simulator::new(&cfg, accuracy::DEFAULT_FIELD_NED_UT).unwrap();
+        let g = sim.gyro_at(10.0).unwrap();
+        let want = [0.2, -0.15, 3.0 * 1.005 + 0.1];
+        assert!(
+            g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{g:?}"
+        );
+        // No gyro configured, none read.
+        let mut none =
+            Simulator::new(&turning(None, "x-forward,z-down"), [20.0, 0.0, 45.0]).unwrap();
+        assert_eq!(none.gyro_at(1.0), None);
+    }
+
+    #[test]
+    fn the_gyro_runs_at_its_own_rate_oldest_first_before_tilt_and_mag() {
+        for rate_hz in [100.0, 37.0, 10.0, 2.5] {
+            let cfg = turning(
+                Some(GyroSensorConfig {
+                    rate_hz,
+                    ..GyroSensorConfig::default()
+                }),
+                "x-forward,z-down",
+            );
+            // 0 .. 20 s: the first cycle reads the sample at 0, each later
+            // one those in (previous cycle, this cycle].
+            let cycles = events(&cfg, 201);
+            let times: Vec<f64> = cycles[1..]
+                .iter()
+                .flatten()
+                .filter(|(_, e)| gyro_of(e).is_some())
+                .map(|(t, _)| *t)
+                .collect();
+            assert_eq!(times.len(), (rate_hz * 20.0) as usize, "{rate_hz} Hz");
+            for (k, t) in times.iter().enumerate() {
+                assert!(
+                    (t - (k + 1) as f64 / rate_hz).abs() < 1e-12,
+                    "{rate_hz}: {t}"
+                );
+            }
+            for (k, cycle) in cycles.iter().enumerate().skip(1) {
+                let now = k as f64 * 0.1;
+                let n = cycle.len();
+                assert!(matches!(cycle[n - 1], (t, SensorEvent::Mag(_)) if t == now));
+                for w in cycle.windows(2) {
+                    assert!(w[0].0 <= w[1].0, "{rate_hz} Hz at {now}");
+                    // At one instant the gyro comes first.
+                    if w[0].0 == w[1].0 {
+                        assert!(gyro_of(&w[1].1).is_none() || gyro_of(&w[0].1).is_some());
+                    }
+                }
+                for (t, e) in cycle {
+                    if gyro_of(e).is_some() {
+                        assert!(*t > now - 0.1 + 1e-9 && *t <= now + 1e-9, "{t} at {now}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_same_gyro_and_the_gyro_leaves_the_other_draws_alone() {
+        let with = SimConfig {
+            gyro: Some(GyroSensorConfig::default()),
+            ..SimConfig::default()
+        };
+        let a = events(&with, 300);
+        assert_eq!(a, events(&with, 300));
+        let other_seed = events(
+            &SimConfig {
+                seed: 2,
+                ..with.clone()
+            },
+            300,
+        );
+        let gyros = |c: &[Vec<(f64, SensorEvent)>]| -> Vec<[f64; 3]> {
+            c.iter().flatten().filter_map(|(_, e)| gyro_of(e)).collect()
+        };
+        assert_eq!(gyros(&a).len(), 2991);
+        assert_ne!(gyros(&a), gyros(&other_seed));
+        // Without the gyro every other event is the same, draw for draw.
+        let without = events(&SimConfig::default(), 300);
+        let rest: Vec<Vec<(f64, SensorEvent)>> = a
+            .iter()
+            .map(|c| {
+                c.iter()
+                    .filter(|(_, e)| gyro_of(e).is_none())
+                    .cloned()
+                    .collect()
+            })
+            .collect();
+        assert_eq!(rest, without);
+        // Nor does switching the gyro's errors off.
+        let ideal_gyro = SimConfig {
+            errors: SimErrors {
+                gyro_bias: false,
+                gyro_noise: false,
+                gyro_scale: false,
+                ..SimErrors::default()
+            },
+            ..with
+        };
+        let b = events(&ideal_gyro, 300);
+        for (x, y) in b.iter().zip(&without) {
+            let x: Vec<_> = x
+                .iter()
+                .filter(|(_, e)| gyro_of(e).is_none())
+                .cloned()
+                .collect();
+            assert_eq!(&x, y);
+        }
+    }
+
+    #[test]
+    fn the_gyro_is_a_device_of_the_source() {
+        let cfg = SimConfig {
+            gyro: Some(GyroSensorConfig::default()),
+            ..SimConfig::default()
+        };
+        let src = SimSource::new(Simulator::new(&cfg, [20.0, 0.0, 45.0]).unwrap());
+        let d = src.devices();
+        assert!(d
+            .iter()
+            .any(|d| d.role == "gyro" && d.device == "sim MEMS gyro, 100 Hz"));
+        let src = SimSource::new(Simulator::new(&SimConfig::default(), [20.0, 0.0, 45.0]).unwrap());
+        assert!(src.devices().iter().all(|d| d.role != "gyro"));
+    }
 }
