@@ -520,3 +520,28 @@ fn two_thousand_watchers_that_hang_up_leave_no_descriptor_behind() {
     let s = d.client().request(json!({"cmd": "status"}));
     assert_eq!(s["outputs"]["socket"]["watchers"], 0, "{s}");
 }
+
+#[test]
+fn the_default_sim_config_runs_gyro_aided() {
+    // config/sim.toml (the built-in default) has a [sim.gyro]: STATUS lists
+    // the gyro among the sensors, working (tests/replay_exact.rs checks that
+    // its samples are recorded and replay exactly).
+    let sb = Sandbox::new();
+    let d = sb.start(&[]);
+    let mut c = d.client();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let gyro = loop {
+        let s = c.request(json!({"cmd": "status"}));
+        let g = s["sensors"]["devices"]
+            .as_array()
+            .and_then(|d| d.iter().find(|x| x["role"] == "gyro").cloned());
+        if let Some(g) = g.filter(|g| g["last_good_s"].is_number()) {
+            break g;
+        }
+        assert!(Instant::now() < deadline, "no working gyro in {s}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(gyro["device"], "sim MEMS gyro, 100 Hz", "{gyro}");
+    assert_eq!(gyro["state"], "ok", "{gyro}");
+    assert_eq!(gyro["errors"], 0, "{gyro}");
+}

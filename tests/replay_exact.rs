@@ -103,6 +103,14 @@ fn a_12_s_simulator_run_replays_to_every_published_report() {
         text.contains("\nmotion,"),
         "GPS speed and course are recorded"
     );
+    // config/sim.toml's gyro at 100 Hz, ten samples a 10 Hz cycle, replayed
+    // exactly above with the rest.
+    let cycles = text.lines().filter(|l| l.starts_with("cycle,")).count();
+    let gyros = text.lines().filter(|l| l.starts_with("gyro,")).count();
+    assert!(
+        cycles >= 110 && gyros + 20 >= 10 * cycles && gyros <= 10 * cycles + 20,
+        "{gyros} gyro samples in {cycles} cycles"
+    );
 }
 
 #[test]

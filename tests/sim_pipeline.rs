@@ -1,14 +1,20 @@
 //! The simulator through the real acquisition and core path: determinism,
 //! exactness with every error off, the seed-default accuracy, the turn
-//! effect, the magnet, and the accuracy table for docs/performance.md.
+//! effect, the magnet, and the accuracy tables for docs/performance.md
+//! (error source by error source, and the seaway), each with and without
+//! the simulator's gyro (`[sim.gyro]` at its defaults, 100 Hz).
+//!
+//! `cargo test --release --test sim_pipeline accuracy -- --nocapture` and
+//! `cargo test --release --test sim_pipeline seaway -- --nocapture` print
+//! them.
 
 use compassd::acquisition::{run_offline, SensorEvent, SensorSource, Truth};
 use compassd::core::heading::wrap180;
 use compassd::core::{Attitude, Compass, OffsetSchedule};
 use compassd::sim::{
-    accuracy_table, heading_error_stats, ideal_calibration, matching_compass_config, Leg,
-    MagnetConfig, SeawayConfig, SimConfig, SimErrors, SimMag, SimSource, Simulator,
-    DEFAULT_FIELD_NED_UT, MPS_PER_KNOT,
+    accuracy_table, heading_error_stats, ideal_calibration, matching_compass_config,
+    GyroSensorConfig, Leg, MagnetConfig, SeawayConfig, SimConfig, SimErrors, SimMag, SimSource,
+    Simulator, DEFAULT_FIELD_NED_UT, MPS_PER_KNOT,
 };
 
 const G: f64 = 9.80665;
@@ -316,4 +322,137 @@ fn accuracy_table_for_the_docs() {
         "set/reset every 10th sample, 600 s, default scenario:",
         &refresh_10,
     );
+}
+
+#[test]
+fn accuracy_table_with_the_gyro() {
+    let cfg = SimConfig {
+        gyro: Some(GyroSensorConfig::default()),
+        ..SimConfig::default()
+    };
+    let rows = compassd::sim::accuracy_table_for(
+        &cfg,
+        DEFAULT_FIELD_NED_UT,
+        600.0,
+        OffsetSchedule::EverySample,
+    )
+    .unwrap();
+    println!("gyro-aided ([sim.gyro] defaults, 100 Hz), set/reset every sample, 600 s, default scenario:");
+    println!("| simulator errors | heading RMS, deg | heading max, deg |");
+    println!("|---|---|---|");
+    for (name, rms, max) in &rows {
+        println!("| {name} | {rms:.3} | {max:.3} |");
+    }
+    // The nine sources and the gyro's three, each off and alone.
+    assert_eq!(rows.len(), 26);
+    assert_eq!(rows[0].0, "all on");
+    assert_eq!(rows[10].0, "no gyro_bias");
+    assert_eq!(rows[25].0, "all off");
+    assert!(rows.iter().all(|r| r.1.is_finite() && r.2.is_finite()));
+}
+
+/// Heading, pitch and roll errors of a run after its first 10 s: (heading
+/// RMS, heading max, pitch RMS, roll RMS), degrees.
+fn attitude_errors(r: &[(Attitude, Option<Truth>)]) -> (f64, f64, f64, f64) {
+    let (mut h2, mut hmax, mut p2, mut r2, mut n) = (0.0, 0.0f64, 0.0, 0.0, 0.0);
+    for (a, t) in r {
+        let (Some(h), Some(t)) = (a.heading_deg, t) else {
+            continue;
+        };
+        if a.t_s < 10.0 {
+            continue;
+        }
+        let e = wrap180(h - t.heading_deg);
+        h2 += e * e;
+        hmax = hmax.max(e.abs());
+        p2 += (a.pitch_deg - t.pitch_deg).powi(2);
+        r2 += (a.roll_deg - t.roll_deg).powi(2);
+        n += 1.0;
+    }
+    ((h2 / n).sqrt(), hmax, (p2 / n).sqrt(), (r2 / n).sqrt())
+}
+
+#[test]
+fn seaway_with_and_without_the_gyro() {
+    let straight = |speed_kn: f64, seaway: SeawayConfig, field: Option<[f64; 3]>| SimConfig {
+        speed_kn,
+        seaway,
+        field_ned_ut: field,
+        scenario: vec![Leg::Steady {
+            heading_deg: Some(45.0),
+            duration_s: 300.0,
+            speed_kn: None,
+        }],
+        ..SimConfig::default()
+    };
+    let rough = SeawayConfig {
+        roll_amplitude_deg: 15.0,
+        roll_period_s: 6.0,
+        pitch_amplitude_deg: 5.0,
+        ..SeawayConfig::default()
+    };
+    let polar = Some([9.9, 0.0, 56.1]);
+    let turns_rough = SimConfig {
+        speed_kn: 12.0,
+        seaway: rough.clone(),
+        field_ned_ut: polar,
+        ..SimConfig::default()
+    };
+    let cases = [
+        (
+            "straight on 045, 6 kn, default seaway (roll 3 deg / 8 s, pitch 1.5 deg / 6 s), dip 65.9",
+            straight(6.0, SeawayConfig::default(), None),
+            300.0,
+        ),
+        (
+            "straight on 045, 12 kn, rough (roll 15 deg / 6 s, pitch 5 deg / 6 s), dip 65.9",
+            straight(12.0, rough.clone(), None),
+            300.0,
+        ),
+        (
+            "the same rough sea, dip 80.0",
+            straight(12.0, rough.clone(), polar),
+            300.0,
+        ),
+        (
+            "default turns, 12 kn, the rough sea, dip 80.0",
+            turns_rough,
+            600.0,
+        ),
+    ];
+    println!("every simulator error on, GPS speed 1 Hz, the first 10 s left out:");
+    println!(
+        "| run | gyro | heading RMS, deg | heading max, deg | pitch RMS, deg | roll RMS, deg |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (name, cfg, seconds) in &cases {
+        let mut both = Vec::new();
+        for (gyro, rest_bias) in [(false, true), (true, true), (true, false)] {
+            let c = SimConfig {
+                gyro: gyro.then(GyroSensorConfig::default),
+                ..cfg.clone()
+            };
+            let sim = Simulator::new(&c, DEFAULT_FIELD_NED_UT).unwrap();
+            let mut core = matching_compass_config(&sim).unwrap();
+            core.attitude.rest_bias_estimation = rest_bias;
+            let mut compass = Compass::new(core);
+            let cycles = (seconds * c.mag_rate_hz) as usize;
+            let r = run_offline(&mut SimSource::new(sim), &mut compass, 0.0, cycles);
+            let e = attitude_errors(&r);
+            println!(
+                "| {name} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
+                match (gyro, rest_bias) {
+                    (false, _) => "no",
+                    (true, true) => "yes",
+                    (true, false) => "yes, the core's rest bias estimation off",
+                },
+                e.0,
+                e.1,
+                e.2,
+                e.3
+            );
+            both.push(e);
+        }
+        assert!(both.iter().all(|e| e.0.is_finite() && e.0 > 0.0), "{name}");
+    }
 }

@@ -9,13 +9,14 @@
 //! Model; here it is the simulator's Earth field).
 //!
 //! `cargo test --release --test sim_sigma -- --nocapture` prints the tables
-//! for docs/performance.md.
+//! for docs/performance.md, each also gyro-aided (the simulator's
+//! `[sim.gyro]` at its defaults, an ICM-20948-class part at 100 Hz).
 
 use compassd::acquisition::{run_offline, Truth};
 use compassd::core::heading::wrap180;
 use compassd::core::{Attitude, Compass, CompassConfig, ExpectedField, StatusLetter};
 use compassd::sim::{
-    matching_compass_config, Leg, MagnetConfig, SimConfig, SimSource, Simulator,
+    matching_compass_config, GyroSensorConfig, Leg, MagnetConfig, SimConfig, SimSource, Simulator,
     DEFAULT_FIELD_NED_UT, UT_PER_GAUSS,
 };
 
@@ -287,7 +288,13 @@ fn heading_sigma_through_a_temperature_ramp_stays_honest() {
 /// Straight on 000 in the default seaway with a magnet near the compass
 /// from 20 s to 40 s.
 fn magnet_run(field_ut: [f64; 3]) -> Vec<(Attitude, Truth)> {
+    magnet_run_with(field_ut, None)
+}
+
+/// The same, with `gyro` as the simulator's `[sim.gyro]`.
+fn magnet_run_with(field_ut: [f64; 3], gyro: Option<GyroSensorConfig>) -> Vec<(Attitude, Truth)> {
     let cfg = SimConfig {
+        gyro,
         scenario: vec![Leg::Steady {
             heading_deg: Some(0.0),
             duration_s: 60.0,
@@ -415,4 +422,111 @@ fn a_magnet_across_the_field_is_what_no_magnitude_check_can_see() {
     );
     assert!((mean_err.abs() - 21.8).abs() < 1.0, "{mean_err}");
     assert_eq!(flagged, 0);
+}
+
+fn with_gyro(cfg: &SimConfig) -> SimConfig {
+    SimConfig {
+        gyro: Some(GyroSensorConfig::default()),
+        ..cfg.clone()
+    }
+}
+
+#[test]
+fn heading_sigma_with_the_gyro() {
+    let default = with_gyro(&SimConfig::default());
+    let polar = SimConfig {
+        field_ned_ut: Some(POLAR_FIELD_NED_UT),
+        ..default.clone()
+    };
+    let no_gps = SimConfig {
+        gps: false,
+        ..default.clone()
+    };
+    print_header(&format!(
+        "{} min of the default scenario as above, gyro-aided ([sim.gyro] defaults, 100 Hz):",
+        LONG_S / 60.0
+    ));
+    let mut results = Vec::new();
+    for (name, cfg, seed) in [
+        (
+            "gyro, default scenario, dip 65.9, GPS speed",
+            &default,
+            false,
+        ),
+        ("gyro, the same, dip 80.0", &polar, false),
+        ("gyro, the same, dip 65.9, no GPS", &no_gps, false),
+        (
+            "gyro, default scenario, the core's default (seed) error figures",
+            &default,
+            true,
+        ),
+    ] {
+        let s = split(&run(cfg, LONG_S, seed));
+        print_row(name, s);
+        results.push((name, s));
+    }
+    for (name, (all, _, _)) in &results {
+        assert!(all.reports > 17_000, "{name}: {}", all.reports);
+        assert!(all.covered > 0.0 && all.error_rms_deg > 0.0, "{name}");
+    }
+}
+
+#[test]
+fn a_magnet_with_and_without_the_gyro() {
+    let [n, e, d] = DEFAULT_FIELD_NED_UT;
+    let total = (n * n + e * e + d * d).sqrt();
+    println!("magnet near the compass from 20 s to 40 s, straight on 000 in the seaway, with and without [sim.gyro] (defaults, 100 Hz):");
+    println!("| magnet, body uT | gyro | field, uT (expected {total:.1}) | letters | heading valid | gyro_hold | heading_sigma before / with, deg | heading error with: mean, max, deg | max heading error 40-60 s, deg |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for field_ut in [
+        [0.0, 0.0, 6.0],
+        [0.0, 0.0, 15.0],
+        [0.0, 0.0, -8.0],
+        [0.0, 0.0, -17.0],
+        [6.0, 6.0, 0.0],
+        [0.0, 8.0, 0.0],
+    ] {
+        for gyro in [false, true] {
+            let r = magnet_run_with(field_ut, gyro.then(GyroSensorConfig::default));
+            let before: Vec<_> = r
+                .iter()
+                .filter(|(a, _)| (SKIP_S..19.9).contains(&a.t_s))
+                .collect();
+            let with: Vec<_> = r
+                .iter()
+                .filter(|(a, _)| (20.0..39.95).contains(&a.t_s))
+                .collect();
+            let after: Vec<_> = r.iter().filter(|(a, _)| a.t_s >= 40.0).collect();
+            let share = |f: &dyn Fn(&Attitude) -> bool| {
+                100.0 * with.iter().filter(|(a, _)| f(a)).count() as f64 / with.len() as f64
+            };
+            let mean = |w: &[&(Attitude, Truth)], f: &dyn Fn(&Attitude) -> f64| {
+                w.iter().map(|(a, _)| f(a)).sum::<f64>() / w.len() as f64
+            };
+            let err = |a: &Attitude, t: &Truth| wrap180(a.heading_deg.unwrap() - t.heading_deg);
+            let mut letters: Vec<char> = with.iter().map(|(a, _)| a.mag_st.as_char()).collect();
+            letters.sort();
+            letters.dedup();
+            let err_mean = with.iter().map(|(a, t)| err(a, t)).sum::<f64>() / with.len() as f64;
+            let err_max = with
+                .iter()
+                .map(|(a, t)| err(a, t).abs())
+                .fold(0.0f64, f64::max);
+            let after_max = after
+                .iter()
+                .map(|(a, t)| err(a, t).abs())
+                .fold(0.0f64, f64::max);
+            println!(
+                "| {field_ut:?} | {} | {:.1} | {} | {:.0} % | {:.0} % | {:.2} / {:.2} | {err_mean:.2}, {err_max:.2} | {after_max:.2} |",
+                if gyro { "yes" } else { "no" },
+                mean(&with, &|a| a.field_ut),
+                letters.into_iter().collect::<String>(),
+                share(&|a| !a.flags.heading_invalid),
+                share(&|a| a.flags.gyro_hold),
+                mean(&before, &|a| a.heading_sigma_deg),
+                mean(&with, &|a| a.heading_sigma_deg),
+            );
+            assert!(with.len() >= 195, "{}", with.len());
+        }
+    }
 }

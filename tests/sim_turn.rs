@@ -7,16 +7,18 @@
 //! compensation, the same at dip 80, and the dynamics detector when no
 //! speed is known.
 //!
-//! `cargo test --release --test sim_turn -- --nocapture` prints the table
-//! for docs/performance.md.
+//! `cargo test --release --test sim_turn -- --nocapture` prints the tables
+//! for docs/performance.md, the same turn gyro-aided among them (the
+//! simulator's `[sim.gyro]` at its defaults, an ICM-20948-class part at
+//! 100 Hz).
 
 use compassd::acquisition::{run_offline, Truth};
 use compassd::core::error_model::tilt_heading_error_deg;
 use compassd::core::heading::wrap180;
 use compassd::core::{Attitude, Compass, CompassConfig};
 use compassd::sim::{
-    matching_compass_config, Leg, SimConfig, SimSource, Simulator, DEFAULT_FIELD_NED_UT,
-    MPS_PER_KNOT,
+    matching_compass_config, GyroSensorConfig, Leg, SimConfig, SimSource, Simulator,
+    DEFAULT_FIELD_NED_UT, MPS_PER_KNOT,
 };
 
 const G: f64 = 9.80665;
@@ -331,5 +333,74 @@ fn in_a_rough_sea_near_the_pole_the_correction_never_makes_things_worse() {
             // error, and their correction pays.
             assert!(on < off / 3.0, "{on} vs {off}");
         }
+    }
+}
+
+/// The turn's statistics, (whole turn, after its first 5 s), for one
+/// configuration and turn compensation on or off.
+fn turn_stats(cfg: &SimConfig, compensation: bool) -> ((f64, f64), (f64, f64)) {
+    let r = run(cfg, LEAD_IN_S + TURN_S, |c| {
+        c.motion.turn_compensation = compensation
+    });
+    let (t0, t1) = (LEAD_IN_S, LEAD_IN_S + TURN_S);
+    (stats(&r, t0, t1), stats(&r, t0 + 5.0, t1))
+}
+
+#[test]
+fn the_turn_with_and_without_the_gyro() {
+    println!(
+        "6 kn, 3 deg/s starboard turn 000 -> 180 for 60 s after 60 s straight, default seaway, \
+         all simulator errors on, GPS speed 1 Hz, with and without [sim.gyro] (defaults, 100 Hz):"
+    );
+    println!(
+        "| field | gyro | turn compensation | turn RMS, deg | turn max, deg | RMS after the first 5 s, deg | max after the first 5 s, deg |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let mut rms = Vec::new();
+    for (name, field) in [
+        ("dip 65.9 (Solent)", None),
+        ("dip 80.0", Some(POLAR_FIELD_NED_UT)),
+    ] {
+        for gyro in [false, true] {
+            let cfg = SimConfig {
+                field_ned_ut: field,
+                gyro: gyro.then(GyroSensorConfig::default),
+                ..turn_scenario(true)
+            };
+            for compensation in [false, true] {
+                let (all, settled) = turn_stats(&cfg, compensation);
+                println!(
+                    "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
+                    if gyro { "yes" } else { "no" },
+                    if compensation { "on" } else { "off" },
+                    all.0,
+                    all.1,
+                    settled.0,
+                    settled.1
+                );
+                rms.push((name, gyro, compensation, all, settled));
+            }
+        }
+    }
+    let get = |name: &str, gyro: bool, comp: bool| {
+        rms.iter()
+            .find(|r| r.0 == name && r.1 == gyro && r.2 == comp)
+            .map(|r| (r.3, r.4))
+            .unwrap()
+    };
+    for name in ["dip 65.9 (Solent)", "dip 80.0"] {
+        // Measured, not a target: the gyro-aided path takes the electrolytic
+        // sensor's tilt without the turn correction (the core's turn
+        // tracker runs only without a gyro), so the compensation switch
+        // changes nothing and the turn keeps the apparent roll's error.
+        // When the core corrects it, this changes: update
+        // docs/performance.md with the new figures.
+        let (on, off) = (get(name, true, true), get(name, true, false));
+        assert_eq!(on, off, "{name}");
+        let magnetic_off = get(name, false, false);
+        assert!(
+            on.0 .0 > 0.8 * magnetic_off.0 .0,
+            "{name}: {on:?} vs {magnetic_off:?}"
+        );
     }
 }
