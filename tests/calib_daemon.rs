@@ -26,7 +26,11 @@ use serde_json::{json, Value};
 /// The platform of config/sim.toml: hard iron, microtesla.
 const SIM_HARD_IRON_UT: [f64; 3] = [12.0, -8.0, 5.0];
 
-/// A boat turning steadily on the spot, uncalibrated at start.
+/// A boat turning steadily on the spot, uncalibrated at start. Every test
+/// here runs magnetic-only (`Sandbox::without_gyro`): at 60 deg/s the
+/// gyro-aided filter's heading lags by the gyro's scale and bias errors
+/// and smooths a wrong calibration's once-a-turn error, which is what these
+/// tests measure.
 const TURNING: &[&str] = &[
     "sim.start_calibrated=false",
     "sim.scenario=[{kind=\"turn\",rate_dps=60.0,duration_s=100000.0}]",
@@ -145,7 +149,7 @@ fn open_sandbox_to_others(sb: &Sandbox) {
 
 #[test]
 fn level_session_calibrates_the_simulator_and_survives_a_restart() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let state = sb.dir.path().join("state");
     let mut d = sb.start(TURNING);
 
@@ -328,7 +332,7 @@ fn level_session_calibrates_the_simulator_and_survives_a_restart() {
 
 #[test]
 fn stop_too_early_is_refused_with_the_reason_and_nothing_is_applied() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let d = sb.start(TURNING);
     let mut c = d.client();
     let e = cal(&mut c, "start", json!({"mode": "2d"}));
@@ -459,7 +463,7 @@ fn old_profile() -> Profile {
 
 #[test]
 fn commit_to_a_read_only_state_dir_is_an_error_and_changes_nothing() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let state = sb.dir.path().join("state");
     std::fs::create_dir(&state).unwrap();
     // A read-only file system where mounting works; else the state
@@ -548,7 +552,7 @@ fn commit_to_a_read_only_state_dir_is_an_error_and_changes_nothing() {
 
 #[test]
 fn a_corrupt_calibration_file_is_moved_aside_and_the_daemon_runs_uncalibrated() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let state = sb.dir.path().join("state");
     std::fs::create_dir(&state).unwrap();
     let garbage = "format = \"compassd-calibration\"\nversion = 1\nactive = [[[\n";
@@ -600,7 +604,7 @@ fn a_corrupt_calibration_file_is_moved_aside_and_the_daemon_runs_uncalibrated() 
 
 #[test]
 fn an_unusable_state_dir_is_one_clear_line_naming_it() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let file = sb.dir.path().join("a-file");
     std::fs::write(&file, "x").unwrap();
     let dir = file.join("state");
@@ -619,7 +623,7 @@ fn an_unusable_state_dir_is_one_clear_line_naming_it() {
 
 #[test]
 fn swing_session_adds_a_deviation_curve_to_the_running_calibration() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     // Six headings 60 degrees apart, 2.4 s steady on each (the reference
     // pairs with the last 2 s), turning between them at 60 deg/s.
     let d = sb.start(&[

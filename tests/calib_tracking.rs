@@ -12,6 +12,10 @@
 //! boat turns on the spot at 60 deg/s in the configured seaway, so a window
 //! of 6 s is one full circle (the turn-rate gate is raised to 90 deg/s as in
 //! tests/calib_daemon.rs).
+//!
+//! Every sandbox here runs magnetic-only (`Sandbox::without_gyro`): the
+//! heading error a moved hard iron makes is what is measured, and the
+//! gyro-aided filter would smooth it.
 
 mod common;
 
@@ -182,7 +186,7 @@ fn is_root() -> bool {
 
 /// A sandbox whose store holds [`exact_profile`] as profile `boat`.
 fn sandbox_with_boat_profile() -> (Sandbox, std::path::PathBuf) {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let state = sb.dir.path().join("state");
     std::fs::create_dir(&state).unwrap();
     let path = state.join("calibration.toml");
@@ -363,7 +367,7 @@ fn a_moved_hard_iron_is_proposed_and_applied_only_when_an_administrator_accepts(
 
 #[test]
 fn compassctl_accepts_a_proposal_for_the_simulators_start_calibration() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let d = sb.start(&with(TURNING, &["calibration.track_hard_iron=true"]));
     let ctl = |args: &[&str]| {
         let mut a = vec!["--socket".to_string(), d.socket.display().to_string()];
@@ -434,7 +438,7 @@ fn compassctl_accepts_a_proposal_for_the_simulators_start_calibration() {
 
 #[test]
 fn a_window_without_a_full_turn_is_refused_counted_and_a_session_pauses_tracking() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let d = sb.start(&with(
         TURNING,
         &[

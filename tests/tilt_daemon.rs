@@ -14,6 +14,10 @@
 //! Windows are shortened with `calibration.tilt_gates` so that each run
 //! takes seconds. The errors are the means over each still hold (the first
 //! second after a move left out: the fluid's lag), so noise does not count.
+//!
+//! Every sandbox here runs without the gyro (`Sandbox::without_gyro`): the
+//! procedures are checked against the reported pitch and roll, which
+//! gyro-aided are the attitude filter's rather than the tilt sensor's.
 
 mod common;
 
@@ -232,7 +236,7 @@ fn stored_tilt(sb: &Sandbox) -> compassd::core::TiltCorrection {
 
 #[test]
 fn level_here_trims_the_tilt_sensor_to_the_truth() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let checks = [(3.0, -2.0), (-2.5, 3.0), (1.5, 2.5)];
     let mut legs = vec![hold(40.0, 0.0, 0.0, 6.0)];
     legs.extend(checks.iter().map(|(p, r)| hold(40.0, *p, *r, 2.5)));
@@ -259,7 +263,7 @@ fn level_here_trims_the_tilt_sensor_to_the_truth() {
 
 #[test]
 fn level_here_refuses_a_rolling_boat() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let mut d = start(
         &sb,
         &sets(&["sim.scenario=[{kind=\"steady\",heading_deg=40.0,duration_s=1000.0}]".into()]),
@@ -310,7 +314,7 @@ fn level_here_refuses_a_rolling_boat() {
 
 #[test]
 fn two_position_flip_finds_the_zero_offsets_on_a_slope() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let checks = [(3.0, -2.0), (-2.5, 3.0), (0.0, 0.0)];
     let mut legs = vec![hold(30.0, 1.5, -1.0, 5.0), hold(210.0, -1.5, 1.0, 5.0)];
     legs.extend(checks.iter().map(|(p, r)| hold(120.0, *p, *r, 2.5)));
@@ -358,7 +362,7 @@ fn attitude_of(dir: [f64; 3]) -> (f64, f64) {
 
 #[test]
 fn accelerometer_procedure_removes_offset_scale_and_cross_axis() {
-    let sb = Sandbox::new();
+    let sb = Sandbox::without_gyro();
     let mut poses = vec![
         (0.0, 0.0),
         (0.0, 180.0),

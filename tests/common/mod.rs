@@ -42,6 +42,22 @@ impl Sandbox {
         }
     }
 
+    /// A sandbox whose config/sim.toml has no `[sim.gyro]`: the core runs
+    /// magnetic-only, for tests of what the magnetometer alone shows (a
+    /// calibration's heading error, which the gyro-aided filter smooths).
+    pub fn without_gyro() -> Sandbox {
+        let sb = Sandbox::new();
+        let text = std::fs::read_to_string(&sb.config).expect("read the sim config");
+        let start = text
+            .find("\n[sim.gyro]\n")
+            .expect("config/sim.toml has a [sim.gyro]");
+        let rest = &text[start + 1..];
+        let end = rest.find("\n[").map_or(text.len(), |i| start + 1 + i + 1);
+        let stripped = format!("{}{}", &text[..start + 1], &text[end..]);
+        std::fs::write(&sb.config, stripped).expect("write the sim config");
+        sb
+    }
+
     /// The `--set` arguments that point the daemon at this sandbox.
     pub fn base_args(&self) -> Vec<String> {
         vec![
