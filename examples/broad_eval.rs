@@ -88,13 +88,17 @@ fn set_param(p: &mut AttitudeParams, arg: &str) -> Result<(), String> {
         "accel_gate_mps2" => p.accel_gate_mps2 = v,
         "motion_bias_estimation" => p.motion_bias_estimation = v != 0.0,
         "rest_bias_estimation" => p.rest_bias_estimation = v != 0.0,
+        "heading_bias_estimation" => p.heading_bias_estimation = v != 0.0,
+        "rest_gyro_steady_dps" => p.rest_gyro_steady_dps = v,
+        "heading_bias_tau_s" => p.heading_bias_tau_s = v,
         "mag_disturbance_rejection" => p.mag_disturbance_rejection = v != 0.0,
         "mag_direction_sigma_deg" => p.mag_direction_sigma_deg = v,
         "tilt_sigma_deg" => p.tilt_sigma_deg = v,
         _ => {
             return Err(format!(
                 "unknown parameter {key:?}; known: tau_acc_s, tau_mag_s, accel_gate_mps2, \
-                 motion_bias_estimation, rest_bias_estimation, mag_disturbance_rejection, \
+                 motion_bias_estimation, rest_bias_estimation, heading_bias_estimation, \
+                 rest_gyro_steady_dps, heading_bias_tau_s, mag_disturbance_rejection, \
                  mag_direction_sigma_deg, tilt_sigma_deg"
             ))
         }

@@ -59,6 +59,19 @@ pub struct AttitudeParams {
     pub motion_bias_estimation: bool,
     /// Estimate the gyro bias from the gyro itself while at rest. Default on.
     pub rest_bias_estimation: bool,
+    /// Estimate the gyro bias about the vertical from the heading
+    /// corrections (an integral term beside the proportional `tau_mag_s`):
+    /// a level vehicle that never rests, a boat, shows that bias to nothing
+    /// else, and without it the heading lags by bias times `tau_mag_s`.
+    /// Default on.
+    pub heading_bias_estimation: bool,
+    /// Integral time of that estimate, s (at least `4 tau_mag_s`, the
+    /// critically damped loop). Default 120 s: a constant bias leaves the
+    /// heading with a time constant of about 110 s, far quicker than a MEMS
+    /// gyro's bias wanders, and slow enough not to chase the field's errors
+    /// that change with heading during a turn (on BROAD the critically
+    /// damped 36 s made the undisturbed trials 0.06 to 0.08 degree worse).
+    pub heading_bias_tau_s: f64,
     /// Hold the heading on the gyro while the field is disturbed. Default on.
     pub mag_disturbance_rejection: bool,
     /// Standard gravity used to judge accelerometer magnitudes, m/s^2.
@@ -90,6 +103,12 @@ pub struct AttitudeParams {
     /// Rest threshold on the gyro (its low-pass, and each sample's deviation
     /// from it), deg/s. Default 2, VQF's: above any bias within the clip.
     pub rest_gyro_threshold_dps: f64,
+    /// Rest also needs the gyro's low-pass to stay within this of where it
+    /// was when the rest conditions began, deg/s. Default 0.2: a resting
+    /// MEMS gyro's low-pass moves by hundredths; a boat rolling 3 degrees
+    /// in 8 s sweeps it by 2.4 deg/s, within VQF's threshold, and would
+    /// otherwise be taken for rest and its roll learnt as bias.
+    pub rest_gyro_steady_dps: f64,
     /// Rest threshold on the accelerometer's deviation from its low-pass,
     /// m/s^2. Default 0.5, VQF's.
     pub rest_accel_threshold_mps2: f64,
@@ -183,6 +202,8 @@ impl Default for AttitudeParams {
             tau_mag_s: 9.0,
             motion_bias_estimation: true,
             rest_bias_estimation: true,
+            heading_bias_estimation: true,
+            heading_bias_tau_s: 120.0,
             mag_disturbance_rejection: true,
             gravity_mps2: STANDARD_GRAVITY,
             bias_sigma_init_dps: 0.5,
@@ -193,6 +214,7 @@ impl Default for AttitudeParams {
             rest_min_time_s: 1.5,
             rest_filter_tau_s: 0.5,
             rest_gyro_threshold_dps: 2.0,
+            rest_gyro_steady_dps: 0.2,
             rest_accel_threshold_mps2: 0.5,
             accel_gate_mps2: f64::INFINITY,
             accel_dynamic_mps2: 1.0,
@@ -234,6 +256,8 @@ impl AttitudeParams {
             ("bias_sigma_rest_dps", self.bias_sigma_rest_dps),
             ("rest_filter_tau_s", self.rest_filter_tau_s),
             ("rest_gyro_threshold_dps", self.rest_gyro_threshold_dps),
+            ("rest_gyro_steady_dps", self.rest_gyro_steady_dps),
+            ("heading_bias_tau_s", self.heading_bias_tau_s),
             ("rest_accel_threshold_mps2", self.rest_accel_threshold_mps2),
             ("accel_dynamic_mps2", self.accel_dynamic_mps2),
             ("mag_current_tau_s", self.mag_current_tau_s),
@@ -704,6 +728,8 @@ pub struct AttitudeFilter {
     rest_gyro_lp: Option<Vector3<f64>>,
     rest_acc_lp: Option<Vector3<f64>>,
     rest_gyro_since_s: Option<f64>,
+    // The gyro low-pass when the rest conditions began (rad/s).
+    rest_gyro_anchor: Option<Vector3<f64>>,
     rest_acc_since_s: Option<f64>,
     rest: bool,
     // Heading.
@@ -760,6 +786,7 @@ impl AttitudeFilter {
             rest_gyro_lp: None,
             rest_acc_lp: None,
             rest_gyro_since_s: None,
+            rest_gyro_anchor: None,
             rest_acc_since_s: None,
             rest: false,
             delta_rad: 0.0,
@@ -827,6 +854,7 @@ impl AttitudeFilter {
         self.rest_gyro_lp = None;
         self.rest_acc_lp = None;
         self.rest_gyro_since_s = None;
+        self.rest_gyro_anchor = None;
         self.rest_acc_since_s = None;
         self.rest = false;
         self.last_gyro_t_s = None;
@@ -890,10 +918,18 @@ impl AttitudeFilter {
         self.rest_gyro_lp = Some(lp);
         let th = self.p.rest_gyro_threshold_dps.to_radians();
         let quiet = lp.norm() < th && (raw - lp).norm() < th;
-        self.rest_gyro_since_s = match (quiet, self.rest_gyro_since_s) {
-            (false, _) => None,
-            (true, None) => Some(now_s),
-            (true, Some(t)) => Some(t),
+        let steady_th = self.p.rest_gyro_steady_dps.to_radians();
+        let steady = self
+            .rest_gyro_anchor
+            .is_none_or(|a| (lp - a).norm() < steady_th);
+        (self.rest_gyro_since_s, self.rest_gyro_anchor) = match (quiet, steady) {
+            (false, _) => (None, None),
+            // Quiet but moving on: the rest conditions begin again here.
+            (true, false) => (Some(now_s), Some(lp)),
+            (true, true) => (
+                self.rest_gyro_since_s.or(Some(now_s)),
+                self.rest_gyro_anchor.or(Some(lp)),
+            ),
         };
         self.update_rest(now_s);
     }
@@ -1248,6 +1284,9 @@ impl AttitudeFilter {
         let k_base = (alpha(self.mag_dt_s, self.p.tau_mag_s) * factor).min(1.0);
         let k = k_base.max(1.0 / self.heading_updates);
         self.delta_rad = wrap_pi(self.delta_rad - k * err);
+        if self.p.heading_bias_estimation && k_base >= 1.0 / self.heading_updates {
+            self.update_vertical_bias(k * err);
+        }
         let white = self.p.mag_noise_ut / horizontal;
         self.var_heading = (1.0 - k).powi(2) * self.var_heading + k * k * white * white;
         self.cov_heading_bias *= 1.0 - k;
@@ -1256,6 +1295,24 @@ impl AttitudeFilter {
             self.innovation_rad += a * (err - self.innovation_rad);
             let b = alpha(self.mag_dt_s, self.p.tau_mag_s);
             self.innovation_var += b * (self.innovation_rad.powi(2) - self.innovation_var);
+        }
+    }
+
+    /// The integral half of the heading correction: a steady correction
+    /// `c` per magnetometer sample is a gyro bias about the vertical of `c`
+    /// per sample interval, so the bias moves along the body's vertical by
+    /// `c / tau_i` per sample. With the proportional gain `1 / tau_mag` the
+    /// loop is `s^2 + s / tau + 1 / (tau tau_i) = 0`, critically damped at
+    /// `tau_i = 4 tau` and slower beyond (`heading_bias_tau_s`); either way
+    /// a constant bias leaves the heading entirely instead of leaving bias
+    /// times `tau_mag`.
+    fn update_vertical_bias(&mut self, correction_rad: f64) {
+        let tau_i = self.p.heading_bias_tau_s.max(4.0 * self.p.tau_mag_s);
+        let up_body = self.quaternion().inverse() * Vector3::z();
+        let step = up_body * (correction_rad / tau_i);
+        if finite3(&step) {
+            self.bias += step;
+            self.clip_bias();
         }
     }
 
@@ -1455,10 +1512,13 @@ mod tests {
             "{}",
             e.heading_deg
         );
-        // Without rest estimation nothing learns the bias here, and the
-        // heading lags behind the uncorrected 0.5 deg/s by degrees.
+        // Without rest estimation (and the heading corrections' integral
+        // term, which learns it over minutes) nothing learns the bias in 30
+        // s, and the heading lags behind the uncorrected 0.5 deg/s by
+        // degrees.
         let mut f = AttitudeFilter::new(AttitudeParams {
             rest_bias_estimation: false,
+            heading_bias_estimation: false,
             ..AttitudeParams::default()
         });
         for i in 0..3000 {
@@ -1505,10 +1565,11 @@ mod tests {
         let err = e.gyro_bias_dps - bias;
         assert!(err.amax() < 0.001, "bias error {err:?} after 300 s");
         assert!(e.quaternion.angle_to(&q).to_degrees() < 0.01);
-        // Without motion bias estimation it stays at zero and the attitude
-        // suffers.
+        // Without motion bias estimation (nor the heading's integral term)
+        // it stays at zero and the attitude suffers.
         let mut g = AttitudeFilter::new(AttitudeParams {
             motion_bias_estimation: false,
+            heading_bias_estimation: false,
             ..AttitudeParams::default()
         });
         let mut q = q_from_euler_deg(0.0, 0.0, 0.0);
@@ -1646,6 +1707,105 @@ mod tests {
         assert!((f.systematic_heading_var() - want).abs() < 1e-12 * want);
         f.set_calibration_residual_ut(f64::NAN);
         assert_eq!(f.systematic_heading_var(), base);
+    }
+
+    /// A level platform that never rests: a 0.5 deg/s gyro bias about the
+    /// vertical, at heading `h` deg, rest estimation off. Returns the filter
+    /// after `seconds` and the worst heading error over the last minute.
+    fn vertical_bias_run(
+        p: AttitudeParams,
+        h: f64,
+        pitch: f64,
+        seconds: f64,
+    ) -> (AttitudeFilter, f64) {
+        let q = q_from_euler_deg(h, pitch, 0.0);
+        let mut f = AttitudeFilter::new(p);
+        let (acc, mag) = readings(&q, Vector3::zeros());
+        // The bias about the earth's vertical, seen in the body frame.
+        let bias = q.inverse_transform_vector(&Vector3::new(0.0, 0.0, 0.5f64.to_radians()));
+        let bias_dps = bias.map(f64::to_degrees);
+        let mut worst = 0.0f64;
+        let n = (seconds * 100.0) as usize;
+        for i in 0..n {
+            let t = i as f64 * 0.01;
+            f.handle_gyro(bias_dps, t);
+            f.handle_accel(acc, t);
+            f.handle_mag(mag, t);
+            if t > seconds - 60.0 {
+                worst = worst.max(angle_deg(f.estimate().heading_deg, h).abs());
+            }
+        }
+        (f, worst)
+    }
+
+    #[test]
+    fn the_heading_corrections_learn_the_vertical_bias() {
+        let p = AttitudeParams {
+            rest_bias_estimation: false,
+            ..AttitudeParams::default()
+        };
+        // Without the integral term the heading lags by bias * tau_mag:
+        // 0.5 deg/s * 9 s = 4.5 degrees.
+        let off = AttitudeParams {
+            heading_bias_estimation: false,
+            ..p
+        };
+        let (_, lag) = vertical_bias_run(off, 30.0, 0.0, 300.0);
+        assert!((lag - 4.5).abs() < 0.3, "{lag}");
+        // With it the bias is learnt (time constant about 110 s) and the lag
+        // goes, at any heading and with the platform pitched (the bias lies
+        // along the body's view of the vertical).
+        for (h, pitch) in [(30.0, 0.0), (200.0, 0.0), (100.0, 20.0)] {
+            let (f, worst) = vertical_bias_run(p, h, pitch, 900.0);
+            let e = f.estimate();
+            let q = q_from_euler_deg(h, pitch, 0.0);
+            let b_earth = q.transform_vector(&e.gyro_bias_dps);
+            assert!((b_earth.z - 0.5).abs() < 0.01, "{h} {pitch}: {b_earth}");
+            assert!(worst < 0.05, "{h} {pitch}: {worst}");
+        }
+    }
+
+    #[test]
+    fn a_rolling_boat_is_not_at_rest() {
+        // 3 degrees of roll in 8 s and 1.5 of pitch in 6 s: the gyro's
+        // low-pass stays under VQF's 2 deg/s much of the time, so without
+        // the steadiness check it passes for rest and the roll is learnt
+        // as bias. No bias here: the estimate must stay near zero.
+        let mut f = AttitudeFilter::default();
+        let mut rested = 0usize;
+        let dt = 0.01;
+        for i in 0..(600.0 / dt) as usize {
+            let t = i as f64 * dt;
+            let w_r = 2.0 * PI / 8.0;
+            let w_p = 2.0 * PI / 6.0;
+            let roll = 3.0 * (w_r * t).sin();
+            let pitch = 1.5 * (w_p * t).sin();
+            let q = q_from_euler_deg(45.0, pitch, roll);
+            // Euler rates to body rates (heading constant).
+            let (sr, cr) = roll.to_radians().sin_cos();
+            let droll = 3.0 * w_r * (w_r * t).cos();
+            let dpitch = 1.5 * w_p * (w_p * t).cos();
+            let rate = Vector3::new(droll, dpitch * cr, -dpitch * sr);
+            let (acc, mag) = readings(&q, Vector3::zeros());
+            f.handle_gyro(rate, t);
+            f.handle_accel(acc, t);
+            f.handle_mag(mag, t);
+            if f.estimate().flags.rest {
+                rested += 1;
+            }
+        }
+        let b = f.estimate().gyro_bias_dps;
+        assert_eq!(rested, 0);
+        assert!(b.amax() < 0.02, "{b}");
+        // The same filter at rest still rests.
+        run_static(
+            &mut f,
+            &q_from_euler_deg(45.0, 0.0, 0.0),
+            600.0,
+            10.0,
+            100.0,
+        );
+        assert!(f.estimate().flags.rest);
     }
 
     #[test]

@@ -424,6 +424,10 @@ struct GyroAid {
     /// Metres per second squared per accelerometer unit, fixed by the first
     /// usable accelerometer sample ([`accel_unit_scale`]).
     accel_scale: Option<f64>,
+    /// The kinematic part of the specific force (forward, right), in g,
+    /// lagged like the electrolytic tilt sensor, and when it was advanced.
+    kin_lagged: (f64, f64),
+    kin_t_s: Option<f64>,
 }
 
 /// Metres per second squared per unit of an accelerometer whose sample
@@ -659,6 +663,8 @@ impl Compass {
                 filter: AttitudeFilter::new(p),
                 last_t_s: now_s,
                 accel_scale: None,
+                kin_lagged: (0.0, 0.0),
+                kin_t_s: None,
             }
         });
         aid.filter.handle_gyro(body, now_s);
@@ -671,8 +677,41 @@ impl Compass {
         self.gyro.as_ref().map(|g| g.filter.estimate())
     }
 
-    /// Feeds a tilt sample to the gyro-aided filter, when there is one.
+    /// The kinematic acceleration of the vehicle's own motion, in g
+    /// (forward, right): the speed change and the centripetal `v * w` of a
+    /// turn, with the turn rate from the gyro (about the body's down axis,
+    /// less the filter's bias) and the speed from GPS. Zero without a fresh
+    /// speed or with `turn_compensation` off.
+    fn gyro_kinematics(&self, now_s: f64) -> (f64, f64) {
+        let (Some(aid), Some(speed)) = (self.gyro.as_ref(), self.speed_now(now_s)) else {
+            return (0.0, 0.0);
+        };
+        let Some(rate_dps) = self.tilt_input.gyro_dps else {
+            return (0.0, 0.0);
+        };
+        if !self.cfg.motion.turn_compensation {
+            return (0.0, 0.0);
+        }
+        let w_dps = rate_dps[2] - aid.filter.estimate().gyro_bias_dps.z;
+        let k = (
+            speed.accel_mps2 / STANDARD_GRAVITY,
+            speed.sog_mps * w_dps.to_radians() / STANDARD_GRAVITY,
+        );
+        if k.0.is_finite() && k.1.is_finite() {
+            k
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
+    /// Feeds a tilt sample to the gyro-aided filter, when there is one, less
+    /// the apparent gravity of turns and speed changes
+    /// ([`Compass::gyro_kinematics`]): removed as it is from an
+    /// accelerometer, and lagged like the sensor from an electrolytic tilt
+    /// sensor, whose lag the filter models.
     fn gyro_tilt(&mut self, sample: TiltSample, now_s: f64) {
+        let kin = self.gyro_kinematics(now_s);
+        let tau = self.cfg.motion.tilt_sensor_tau_s.max(0.0);
         let Some(aid) = self.gyro.as_mut() else {
             return;
         };
@@ -687,13 +726,30 @@ impl Compass {
                     aid.accel_scale = accel_unit_scale(body.norm());
                 }
                 if let Some(k) = aid.accel_scale {
-                    aid.filter.handle_accel(body * k, now_s);
+                    let kinematic = Vector3::new(kin.0, kin.1, 0.0) * STANDARD_GRAVITY;
+                    aid.filter.handle_accel(body * k - kinematic, now_s);
                 }
             }
             other => {
-                if let Ok(t) = corr.tilt(other, mounting) {
-                    aid.filter.handle_tilt(t.pitch_deg(), t.roll_deg(), now_s);
-                }
+                let Ok(t) = corr.tilt(other, mounting) else {
+                    return;
+                };
+                let a = match aid.kin_t_s {
+                    Some(t0) if now_s > t0 => alpha(now_s - t0, tau),
+                    Some(_) => 0.0,
+                    None => 1.0,
+                };
+                aid.kin_t_s = Some(now_s);
+                let lk = &mut aid.kin_lagged;
+                lk.0 += a * (kin.0 - lk.0);
+                lk.1 += a * (kin.1 - lk.1);
+                let t = if *lk == (0.0, 0.0) {
+                    t
+                } else {
+                    let f = accel_at_rest(t) - Vector3::new(lk.0, lk.1, 0.0);
+                    from_accel(&f).unwrap_or(t)
+                };
+                aid.filter.handle_tilt(t.pitch_deg(), t.roll_deg(), now_s);
             }
         }
     }
