@@ -389,18 +389,12 @@ fn the_turn_with_and_without_the_gyro() {
             .unwrap()
     };
     for name in ["dip 65.9 (Solent)", "dip 80.0"] {
-        // Measured, not a target: the gyro-aided path takes the electrolytic
-        // sensor's tilt without the turn correction (the core's turn
-        // tracker runs only without a gyro), so the compensation switch
-        // changes nothing and the turn keeps the apparent roll's error.
-        // When the core corrects it, this changes: update
-        // docs/performance.md with the new figures.
+        // Gyro-aided, the core removes the turn's apparent gravity (GPS
+        // speed times the gyro's rate, lagged like the electrolytic sensor)
+        // before the filter's tilt correction: the compensation pays on the
+        // worst error of the turn.
         let (on, off) = (get(name, true, true), get(name, true, false));
-        assert_eq!(on, off, "{name}");
-        let magnetic_off = get(name, false, false);
-        assert!(
-            on.0 .0 > 0.8 * magnetic_off.0 .0,
-            "{name}: {on:?} vs {magnetic_off:?}"
-        );
+        assert!(on.0 .1 < 0.8 * off.0 .1, "{name}: {on:?} vs {off:?}");
+        assert!(on.0 .0 < off.0 .0, "{name}: {on:?} vs {off:?}");
     }
 }

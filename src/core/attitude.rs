@@ -730,6 +730,8 @@ pub struct AttitudeFilter {
     rest_gyro_since_s: Option<f64>,
     // The gyro low-pass when the rest conditions began (rad/s).
     rest_gyro_anchor: Option<Vector3<f64>>,
+    // The bias has been estimated at rest since the last reinitialisation.
+    rest_seen: bool,
     rest_acc_since_s: Option<f64>,
     rest: bool,
     // Heading.
@@ -787,6 +789,7 @@ impl AttitudeFilter {
             rest_acc_lp: None,
             rest_gyro_since_s: None,
             rest_gyro_anchor: None,
+            rest_seen: false,
             rest_acc_since_s: None,
             rest: false,
             delta_rad: 0.0,
@@ -855,6 +858,7 @@ impl AttitudeFilter {
         self.rest_acc_lp = None;
         self.rest_gyro_since_s = None;
         self.rest_gyro_anchor = None;
+        self.rest_seen = false;
         self.rest_acc_since_s = None;
         self.rest = false;
         self.last_gyro_t_s = None;
@@ -939,6 +943,7 @@ impl AttitudeFilter {
             (Some(g), Some(a)) => now_s - g.max(a) >= self.p.rest_min_time_s,
             _ => false,
         };
+        self.rest_seen |= self.rest && self.p.rest_bias_estimation;
     }
 
     fn predict_bias(&mut self, dt: f64) {
@@ -1305,14 +1310,53 @@ impl AttitudeFilter {
     /// loop is `s^2 + s / tau + 1 / (tau tau_i) = 0`, critically damped at
     /// `tau_i = 4 tau` and slower beyond (`heading_bias_tau_s`); either way
     /// a constant bias leaves the heading entirely instead of leaving bias
-    /// times `tau_mag`.
+    /// times `tau_mag`. Until the bias has been measured at rest, and for
+    /// the first `heading_bias_tau_s` of heading, the loop runs critically
+    /// damped: a boat that never rests starts with the whole turn-on bias.
     fn update_vertical_bias(&mut self, correction_rad: f64) {
-        let tau_i = self.p.heading_bias_tau_s.max(4.0 * self.p.tau_mag_s);
+        let slow = self.p.heading_bias_tau_s.max(4.0 * self.p.tau_mag_s);
+        let heading_time_s = self.heading_updates * self.mag_dt_s;
+        let tau_i = if self.rest_seen || heading_time_s >= slow {
+            slow
+        } else {
+            4.0 * self.p.tau_mag_s
+        };
         let up_body = self.quaternion().inverse() * Vector3::z();
         let step = up_body * (correction_rad / tau_i);
         if finite3(&step) {
             self.bias += step;
             self.clip_bias();
+        }
+        self.vertical_bias_information(&up_body, tau_i);
+    }
+
+    /// What the integral term tells of the vertical bias: its error decays
+    /// as the loop's slow mode, with a time constant of about `tau_i -
+    /// tau_mag` (27 s critically damped, 111 s at 120 s), down to the
+    /// heading's systematic error over `tau_i`. The variance along the
+    /// body's vertical `u` follows that decay, through a Kalman-form update
+    /// along `u` (`P -= P u u' P / (u' P u + r)`, with `r` chosen to give
+    /// the decayed variance, which keeps P positive). Without it a vehicle
+    /// that never rests keeps the initial 0.5 deg/s and a heading sigma of
+    /// degrees.
+    fn vertical_bias_information(&mut self, u: &Vector3<f64>, tau_i: f64) {
+        let u = [u.x, u.y, u.z];
+        let pv = quadratic3(&self.bias_p, &u);
+        let floor = self.systematic_heading_var() / (tau_i * tau_i);
+        let tau_b = (tau_i - self.p.tau_mag_s).max(self.p.tau_mag_s);
+        let decay = (1.0 - (self.mag_dt_s / tau_b).min(1.0)).powi(2);
+        let target = floor + (pv - floor) * decay;
+        if !(pv.is_finite() && target.is_finite() && target > 0.0 && target < pv) {
+            return;
+        }
+        let r = pv * target / (pv - target);
+        let pu: [f64; 3] =
+            std::array::from_fn(|i| (0..3).map(|j| self.bias_p[i][j] * u[j]).sum::<f64>());
+        let s = pv + r;
+        for (i, row) in self.bias_p.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v -= pu[i] * pu[j] / s;
+            }
         }
     }
 
