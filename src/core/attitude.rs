@@ -806,6 +806,12 @@ impl AttitudeFilter {
         }
     }
 
+    /// The gyro bias estimate, body frame, deg/s (what `estimate()` reports,
+    /// without building the rest of the estimate).
+    pub fn gyro_bias_dps(&self) -> Vector3<f64> {
+        self.bias.map(f64::to_degrees)
+    }
+
     /// Takes a new calibration's fit residual, uT (`calibration_residual_ut`;
     /// a figure that is not finite and non-negative counts as none).
     pub fn set_calibration_residual_ut(&mut self, residual_ut: f64) {

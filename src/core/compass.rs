@@ -692,7 +692,7 @@ impl Compass {
         if !self.cfg.motion.turn_compensation {
             return (0.0, 0.0);
         }
-        let w_dps = rate_dps[2] - aid.filter.estimate().gyro_bias_dps.z;
+        let w_dps = rate_dps[2] - aid.filter.gyro_bias_dps().z;
         let k = (
             speed.accel_mps2 / STANDARD_GRAVITY,
             speed.sog_mps * w_dps.to_radians() / STANDARD_GRAVITY,
