@@ -408,8 +408,19 @@ pub fn parse(name: &str, text: &str) -> Result<Recording, RecordingError> {
 /// else from `pitch,roll`; without either the core assumes level and flags
 /// `tilt_stale`.
 pub fn replay(rows: &[Row], cfg: CompassConfig) -> Vec<Attitude> {
-    let mut compass = Compass::new(cfg);
     let mut out = Vec::with_capacity(rows.len());
+    replay_each(rows, cfg, |a| {
+        out.push(a);
+        true
+    });
+    out
+}
+
+/// [`replay`] one report at a time: `sink` gets each report as the core
+/// makes it and returns false to stop. Nothing but the core's own state is
+/// kept, so a long recording replays in the memory of its rows.
+pub fn replay_each(rows: &[Row], cfg: CompassConfig, mut sink: impl FnMut(Attitude) -> bool) {
+    let mut compass = Compass::new(cfg);
     for r in rows {
         if let Some(g) = r.gyro_dps {
             compass.handle_gyro(g, r.t_s);
@@ -427,12 +438,13 @@ pub fn replay(rows: &[Row], cfg: CompassConfig) -> Vec<Attitude> {
         }
         compass.handle_mag(MagSample::FieldUt(r.mag), r.t_s);
         while let Some(a) = compass.poll_report() {
-            out.push(a);
+            if !sink(a) {
+                return;
+            }
         }
         // Strap requests mean nothing offline.
         while compass.poll_action().is_some() {}
     }
-    out
 }
 
 /// Writes recordings: `t,mx_ut,my_ut,mz_ut,pitch,roll` with the core's field after

@@ -709,13 +709,31 @@ fn replay(
             cfg.deviation = d;
         }
     }
-    let atts: Vec<Att> = match &log {
-        Some(log) => compassd::rawlog::replay(log, cfg)
-            .iter()
-            .map(|r| Att::from_attitude(&r.att, r.unix_s))
-            .collect(),
+    // Each report is printed as the core makes it, and the file's text is
+    // gone once parsed: a replay holds the parsed rows, not every report.
+    let mut open = true;
+    let mut emit = |att: Att| {
+        if open {
+            let line = if json {
+                Reply::Att(att).to_line().trim_end().to_string()
+            } else {
+                att_text(&att)
+            };
+            open = out(&line);
+        }
+        open
+    };
+    match log {
+        Some(log) => {
+            drop(text);
+            compassd::rawlog::replay_each(&log, cfg, |r| {
+                emit(Att::from_attitude(&r.att, r.unix_s));
+            });
+        }
         None => {
-            let mut rec = recording::parse(&name, &text)?;
+            let parsed = recording::parse(&name, &text);
+            drop(text);
+            let mut rec = parsed?;
             if let Some(u) = unit {
                 rec = rec
                     .with_unit(u)
@@ -727,20 +745,7 @@ fn replay(
                     rec.mag_unit.map_or("not named", |u| u.as_str())
                 );
             }
-            recording::replay(&rec.rows, cfg)
-                .iter()
-                .map(|a| Att::from_attitude(a, a.t_s))
-                .collect()
-        }
-    };
-    for att in atts {
-        let line = if json {
-            Reply::Att(att).to_line().trim_end().to_string()
-        } else {
-            att_text(&att)
-        };
-        if !out(&line) {
-            break;
+            recording::replay_each(&rec.rows, cfg, |a| emit(Att::from_attitude(&a, a.t_s)));
         }
     }
     Ok(())
@@ -1360,6 +1365,8 @@ fn fit(a: &FitArgs) -> Result<(), Failure> {
     } else {
         recording::parse(&name, &text)?
     };
+    // The rows hold what the fit needs; the text is not kept beside them.
+    drop(text);
     if let Some(u) = a.unit {
         rec = rec
             .with_unit(u)

@@ -60,13 +60,19 @@ pub fn replay_config(log: &RawLog, mut cfg: CompassConfig) -> CompassConfig {
 /// with the start state already in it ([`replay_config`]).
 pub fn replay(log: &RawLog, cfg: CompassConfig) -> Vec<Replayed> {
     let mut out = Vec::new();
+    replay_each(log, cfg, |r| out.push(r));
+    out
+}
+
+/// [`replay`] one report at a time, handed to `sink` as the core makes it
+/// (nothing else is kept).
+pub fn replay_each(log: &RawLog, cfg: CompassConfig, mut sink: impl FnMut(Replayed)) {
     run(log, cfg, |c, att| {
-        out.push(Replayed {
+        sink(Replayed {
             unix_s: wall_stamp(c.wall_s, c.mono_s, att.t_s),
             att,
         })
     });
-    out
 }
 
 /// The replay loop: `sink` gets each report with the cycle that made it.
