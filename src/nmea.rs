@@ -416,15 +416,21 @@ pub fn hdt(talker: Talker, true_heading_deg: f64) -> Result<String, NmeaError> {
 }
 
 /// `$--THS,x.x,A*hh`: true heading with its mode, A (autonomous) when
-/// known; `$--THS,,V*hh` (not valid) when it is not. OpenCPN reads THS in
-/// mode A only.
-pub fn ths(talker: Talker, true_heading_deg: Option<f64>) -> Result<String, NmeaError> {
+/// known, E (estimated, dead reckoning) when `estimated`: the heading is
+/// held on the gyro while the field is disturbed (flag `gyro_hold`);
+/// `$--THS,,V*hh` (not valid) when it is not known. OpenCPN reads THS in
+/// mode A only, so it drops a held heading rather than show it as measured.
+pub fn ths(
+    talker: Talker,
+    true_heading_deg: Option<f64>,
+    estimated: bool,
+) -> Result<String, NmeaError> {
     let mut body = start(talker, "THS,");
     match true_heading_deg {
         Some(h) => {
             let h = finite("THS", "heading", h)?;
             push_heading(&mut body, h);
-            body.push_str(",A");
+            body.push_str(if estimated { ",E" } else { ",A" });
         }
         None => body.push_str(",V"),
     }
@@ -607,7 +613,7 @@ pub fn sentence_bytes(kind: SentenceKind) -> usize {
             hdg(t, h, d, v)
         }
         SentenceKind::Hdt => hdt(t, 359.9),
-        SentenceKind::Ths => ths(t, Some(359.9)),
+        SentenceKind::Ths => ths(t, Some(359.9), false),
         SentenceKind::Hdm => hdm(t, 359.9),
         SentenceKind::Xdr(names) => xdr_pitch_roll(t, a, a, names),
         SentenceKind::Rot => rot(t, -MAX_ABS_ROT_DPM, true),
@@ -915,10 +921,22 @@ mod tests {
 
     #[test]
     fn ths_has_mode_a_when_known_and_v_when_not() {
-        assert_eq!(ok(ths(Talker::HC, Some(87.94))), "$HCTHS,87.9,A*1D\r\n");
-        assert_eq!(ok(ths(Talker::HC, Some(359.96))), "$HCTHS,0.0,A*2B\r\n");
-        assert_eq!(ok(ths(Talker::HC, None)), "$HCTHS,,V*12\r\n");
-        assert!(ths(Talker::HC, Some(f64::NAN)).is_err());
+        assert_eq!(
+            ok(ths(Talker::HC, Some(87.94), false)),
+            "$HCTHS,87.9,A*1D\r\n"
+        );
+        assert_eq!(
+            ok(ths(Talker::HC, Some(359.96), false)),
+            "$HCTHS,0.0,A*2B\r\n"
+        );
+        assert_eq!(ok(ths(Talker::HC, None, false)), "$HCTHS,,V*12\r\n");
+        assert_eq!(ok(ths(Talker::HC, None, true)), "$HCTHS,,V*12\r\n");
+        assert!(ths(Talker::HC, Some(f64::NAN), false).is_err());
+        // Held on the gyro: mode E; the checksum differs from A's by A ^ E.
+        assert_eq!(
+            ok(ths(Talker::HC, Some(87.94), true)),
+            format!("$HCTHS,87.9,E*{:02X}\r\n", 0x1D ^ (b'A' ^ b'E'))
+        );
     }
 
     #[test]

@@ -524,7 +524,11 @@ mod encoder {
                     if att.heading_deg.is_none() {
                         continue;
                     }
-                    nmea::ths(t, att.heading_deg.filter(|_| att.heading_valid()))
+                    nmea::ths(
+                        t,
+                        att.heading_deg.filter(|_| att.heading_valid()),
+                        att.flags.gyro_hold,
+                    )
                 }
                 SentenceKind::Hdm => nmea::hdm(t, att.mheading_deg),
                 SentenceKind::Xdr => nmea::xdr_angles(
