@@ -49,11 +49,21 @@ fn fail(lines: Vec<String>) -> ExitCode {
 }
 
 fn init_tracing(filter: &str) {
+    use compassd::daemon::config::log_filter;
     use tracing_subscriber::prelude::*;
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env()
-        .or_else(|_| EnvFilter::try_new(filter))
-        .unwrap_or_else(|_| EnvFilter::new("info"));
+    let from_env = std::env::var("RUST_LOG")
+        .ok()
+        .and_then(|v| match log_filter(&v) {
+            Ok(f) => Some(f),
+            Err(e) => {
+                eprintln!("compassd: RUST_LOG={v:?} is not a log filter ({e}): using daemon.log");
+                None
+            }
+        });
+    let filter = from_env
+        .or_else(|| log_filter(filter).ok())
+        .unwrap_or_else(|| EnvFilter::new("info"));
     // systemd sets JOURNAL_STREAM for services whose output is the journal.
     if std::env::var_os("JOURNAL_STREAM").is_some() {
         if let Ok(layer) = tracing_journald::layer() {

@@ -12,8 +12,24 @@ use std::time::{Duration, Instant};
 use common::{check_nmea, Sandbox};
 
 /// Reads NMEA lines from a TCP server for `dur`.
+/// Connects to the daemon's NMEA port, retrying for 5 s: the test's wait
+/// for the daemon is on its Unix socket, and the TCP server may bind a few
+/// milliseconds later on a loaded machine.
+fn connect_nmea(port: u16) -> TcpStream {
+    let start = Instant::now();
+    loop {
+        match TcpStream::connect(("127.0.0.1", port)) {
+            Ok(s) => return s,
+            Err(e) if start.elapsed() > Duration::from_secs(5) => {
+                panic!("connect to the NMEA port {port}: {e}")
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
 fn read_tcp(port: u16, dur: Duration) -> Vec<String> {
-    let s = TcpStream::connect(("127.0.0.1", port)).expect("connect to the NMEA port");
+    let s = connect_nmea(port);
     s.set_read_timeout(Some(Duration::from_millis(500)))
         .unwrap();
     let mut r = BufReader::new(s);
@@ -128,11 +144,9 @@ fn no_hdt_and_no_variation_without_declination() {
 fn a_new_client_is_served_while_max_clients_others_never_read() {
     let sb = Sandbox::new();
     let d = sb.start(&["nmea.tcp.max_clients=2"]);
-    let silent: Vec<TcpStream> = (0..2)
-        .map(|_| TcpStream::connect(("127.0.0.1", sb.port)).unwrap())
-        .collect();
+    let silent: Vec<TcpStream> = (0..2).map(|_| connect_nmea(sb.port)).collect();
     std::thread::sleep(Duration::from_millis(300));
-    let plotter = TcpStream::connect(("127.0.0.1", sb.port)).unwrap();
+    let plotter = connect_nmea(sb.port);
     plotter
         .set_read_timeout(Some(Duration::from_secs(2)))
         .unwrap();

@@ -387,7 +387,7 @@ fn both_pages_in_chromium_show_the_heading_and_run_a_level_calibration() {
     assert!(r["turned_deg"].as_f64().unwrap() > 100.0, "{r}");
     assert_eq!(
         r["devices"],
-        json!(["magnetometer", "strap", "tilt", "gps"])
+        json!(["magnetometer", "strap", "tilt", "gyro", "gps"])
     );
     assert_eq!(r["night"], true);
     assert_eq!(r["verdict"], "Accepted");

@@ -496,6 +496,19 @@ fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()
     Ok(())
 }
 
+/// A tracing filter (`daemon.log`, `RUST_LOG`). Refuses anything but
+/// ASCII first: a filter only names targets, fields and levels, and
+/// tracing-subscriber 0.3's directive parser panics on a multi-byte
+/// character at some positions (found by the `config` fuzz target).
+pub fn log_filter(text: &str) -> Result<tracing_subscriber::EnvFilter, String> {
+    if let Some(c) = text.chars().find(|c| !c.is_ascii()) {
+        return Err(format!(
+            "{c:?} is not ASCII (a filter names targets and levels, e.g. \"info\" or \"compassd=debug\")"
+        ));
+    }
+    tracing_subscriber::EnvFilter::try_new(text).map_err(|e| e.to_string())
+}
+
 /// Every problem in a configuration, each naming its key. Does not look at
 /// the system (devices, groups): see [`check_system`].
 pub fn validate(c: &Config) -> Vec<Problem> {
@@ -505,7 +518,7 @@ pub fn validate(c: &Config) -> Vec<Problem> {
         out.push(problem("daemon.state_dir", "must not be empty"));
     }
     out.extend(super::calibration::validate(&c.calibration));
-    if let Err(e) = tracing_subscriber::EnvFilter::try_new(&c.daemon.log) {
+    if let Err(e) = log_filter(&c.daemon.log) {
         out.push(problem(
             "daemon.log",
             format!("{:?} is not a log filter: {e}", c.daemon.log),
@@ -714,6 +727,22 @@ mod tests {
             path: None,
             text: text.into(),
         }
+    }
+
+    #[test]
+    fn a_log_filter_with_a_multibyte_character_is_refused_not_a_panic() {
+        // The `config` fuzz target's find: tracing-subscriber's directive
+        // parser slices inside the character and panics.
+        let log = "\t\t\t2%\\\u{fc12}2%p\\a=0.\u{fc06}1%py d";
+        let e = log_filter(log).expect_err("refused"); // ok: test
+        assert!(e.contains("is not ASCII"), "{e}");
+        let text = format!("[daemon]\nlog = {log:?}\n");
+        let problems = match load_validated(src(&text), &[]) {
+            Ok(_) => panic!("accepted {text:?}"),
+            Err(e) => e.lines().join("\n"),
+        };
+        assert!(problems.contains("daemon.log"), "{problems}");
+        assert!(log_filter("compassd=debug,info").is_ok());
     }
 
     #[test]
