@@ -500,11 +500,32 @@ fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()
 /// ASCII first: a filter only names targets, fields and levels, and
 /// tracing-subscriber 0.3's directive parser panics on a multi-byte
 /// character at some positions (found by the `config` fuzz target).
+///
+/// Span field values (`[span{field=value}]`) must be plain words: the
+/// parser compiles each into a regular expression, and a value such as
+/// 60 dots took it 165 s and 500 MB (also the fuzz target's find).
 pub fn log_filter(text: &str) -> Result<tracing_subscriber::EnvFilter, String> {
+    const MAX_LEN: usize = 512;
     if let Some(c) = text.chars().find(|c| !c.is_ascii()) {
         return Err(format!(
             "{c:?} is not ASCII (a filter names targets and levels, e.g. \"info\" or \"compassd=debug\")"
         ));
+    }
+    if text.len() > MAX_LEN {
+        return Err(format!("{} characters, more than {MAX_LEN}", text.len()));
+    }
+    let mut depth = 0usize;
+    for c in text.chars() {
+        match c {
+            '{' => depth += 1,
+            '}' => depth = depth.saturating_sub(1),
+            c if depth > 0 && !(c.is_ascii_alphanumeric() || "_-=, ".contains(c)) => {
+                return Err(format!(
+                    "{c:?} in a span field filter: field values are plain words (letters, digits, _ and -)"
+                ));
+            }
+            _ => {}
+        }
     }
     tracing_subscriber::EnvFilter::try_new(text).map_err(|e| e.to_string())
 }
@@ -743,6 +764,12 @@ mod tests {
         };
         assert!(problems.contains("daemon.log"), "{problems}");
         assert!(log_filter("compassd=debug,info").is_ok());
+        assert!(log_filter("[calibration{mode=level}]=debug").is_ok());
+        // A field value the parser would compile into a huge automaton.
+        let slow = format!("[k{{m=et{}C}}]", ".".repeat(60));
+        let e = log_filter(&slow).expect_err("refused"); // ok: test
+        assert!(e.contains("plain words"), "{e}");
+        assert!(log_filter(&"a".repeat(600)).is_err());
     }
 
     #[test]
