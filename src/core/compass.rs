@@ -454,6 +454,17 @@ fn calibration_residual(iron: Option<&IronCorrection>) -> f64 {
         .unwrap_or(0.0)
 }
 
+/// A tilt reading less the kinematic part of the specific force (forward,
+/// right, in g): the tilt of the apparent specific force with it removed.
+/// Used by both tilt paths, the tilt-only one and the gyro-aided one.
+fn without_kinematics(raw: Tilt, kin: (f64, f64)) -> Tilt {
+    if kin == (0.0, 0.0) {
+        return raw;
+    }
+    let f = accel_at_rest(raw) - Vector3::new(kin.0, kin.1, 0.0);
+    from_accel(&f).unwrap_or(raw)
+}
+
 /// The compass state machine.
 #[derive(Debug, Clone)]
 pub struct Compass {
@@ -743,12 +754,7 @@ impl Compass {
                 let lk = &mut aid.kin_lagged;
                 lk.0 += a * (kin.0 - lk.0);
                 lk.1 += a * (kin.1 - lk.1);
-                let t = if *lk == (0.0, 0.0) {
-                    t
-                } else {
-                    let f = accel_at_rest(t) - Vector3::new(lk.0, lk.1, 0.0);
-                    from_accel(&f).unwrap_or(t)
-                };
+                let t = without_kinematics(t, *lk);
                 aid.filter.handle_tilt(t.pitch_deg(), t.roll_deg(), now_s);
             }
         }
@@ -868,12 +874,7 @@ impl Compass {
         self.kin_t = Some(now_s);
         self.kin_corr.0 += a * (target.0 - self.kin_corr.0);
         self.kin_corr.1 += a * (target.1 - self.kin_corr.1);
-        if self.kin_corr == (0.0, 0.0) {
-            return raw;
-        }
-        // Apparent specific force (in g) minus the kinematic part.
-        let f = accel_at_rest(raw) - Vector3::new(self.kin_corr.0, self.kin_corr.1, 0.0);
-        from_accel(&f).unwrap_or(raw)
+        without_kinematics(raw, self.kin_corr)
     }
 
     /// A magnetometer sample at `now_s`: one report, made by the stages of
